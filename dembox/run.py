@@ -1,0 +1,340 @@
+"""Run a scenario: model -> engine loop -> HDF5 store, with checkpoints and resume.
+
+Scheduling is in whole steps: a snapshot every round(snapshot_every / dt)
+steps, a checkpoint every whole number of snapshot intervals closest to
+checkpoint_every; the time of step n is n * dt (never accumulated).
+"""
+from __future__ import annotations
+
+import math
+import signal
+import sys
+import time as _time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .engine.simulation import EngineError, Simulation
+from .model import CONTACT_FIELDS, STATE_FIELDS, Model, build_model
+from .store import RunStore, SeriesSpec, StoreError
+
+ENERGY_TERMS = {
+    "kinetic_translational": "translational kinetic energy, sum of m v^2 / 2",
+    "kinetic_rotational": "rotational kinetic energy, sum of w . L / 2",
+    "potential": "gravitational potential energy, -sum of m g . r (zero at the origin)",
+    "elastic_normal_body_body": "recoverable normal elastic energy en2 kn h^2 / 2, body-body contacts",
+    "elastic_normal_body_support": "recoverable normal elastic energy, body-support contacts",
+    "elastic_tangential_body_body": "tangential elastic energy |ft|^2 / (2 kt), body-body contacts",
+    "elastic_tangential_body_support": "tangential elastic energy, body-support contacts",
+    "dissipated_normal_body_body": "energy dissipated by normal hysteresis since t = 0, body-body",
+    "dissipated_normal_body_support": "energy dissipated by normal hysteresis since t = 0, body-support",
+    "dissipated_friction_body_body": "energy dissipated by friction since t = 0, body-body",
+    "dissipated_friction_body_support": "energy dissipated by friction since t = 0, body-support",
+    "total": "kinetic + potential + elastic + dissipated (constant up to integration error)",
+}
+CONTACT_COUNTS = {
+    "body_body": "number of body-body contact points",
+    "body_support": "number of body-support contact points",
+    "vertex_vertex": "number of vertex-vertex contact points",
+    "vertex_edge": "number of vertex-edge contact points",
+    "edge_edge": "number of edge-edge contact points",
+    "vertex_face": "number of vertex-face contact points",
+}
+
+STATE_UNITS = {"pos": "m", "quat": "1", "vel": "m/s", "angvel": "rad/s", "angmom": "kg m2/s",
+               "acc": "m/s2", "angacc": "rad/s2", "force": "N", "torque": "N m"}
+CONTACT_UNITS = {"body_i": "1", "body_j": "1", "key": "1", "kind": "1", "feature_i": "1",
+                 "feature_j": "1", "point": "m", "normal": "1", "overlap": "m", "fn": "N", "ft": "N"}
+
+
+class RunError(Exception):
+    """A run could not start or go on; the message says why (exit status 2 for input errors)."""
+
+    def __init__(self, message: str, exit_code: int = 2):
+        super().__init__(message)
+        self.exit_code = exit_code
+
+
+@dataclass
+class Schedule:
+    dt: float
+    total_steps: int
+    snapshot_steps: int
+    checkpoint_steps: int
+
+    @classmethod
+    def of(cls, model: Model) -> "Schedule":
+        sc = model.scenario
+        dt = model.time_step.dt
+        total = max(1, int(math.ceil(sc.simulation.duration / dt - 1e-9)))
+        snap = max(1, int(round(sc.output.snapshot_every / dt)))
+        ckpt = max(snap, int(round(sc.output.checkpoint_every / (snap * dt))) * snap)
+        return cls(dt=dt, total_steps=total, snapshot_steps=snap, checkpoint_steps=ckpt)
+
+
+def series_specs(model: Model) -> dict:
+    n = model.nfree
+    snapshots = {
+        "time": SeriesSpec((), "f8", "s", "simulated time"),
+        "position": SeriesSpec((n, 3), "f8", "m", "centre of mass of each free body (world frame)"),
+        "orientation": SeriesSpec((n, 4), "f8", "1",
+                                  "unit quaternion [w, x, y, z] turning body (principal) axes into world axes"),
+        "velocity": SeriesSpec((n, 3), "f8", "m/s", "velocity of the centre of mass"),
+        "angular_velocity": SeriesSpec((n, 3), "f8", "rad/s", "angular velocity (world frame)"),
+    }
+    energy = {"time": SeriesSpec((), "f8", "s", "simulated time")}
+    for name, desc in ENERGY_TERMS.items():
+        energy[name] = SeriesSpec((), "f8", "J", desc)
+    contacts = {"time": SeriesSpec((), "f8", "s", "simulated time")}
+    for name, desc in CONTACT_COUNTS.items():
+        contacts[name] = SeriesSpec((), "i8", "1", desc)
+    contacts["max_overlap"] = SeriesSpec((), "f8", "m", "largest overlap of any contact")
+    return {"snapshots": snapshots, "energy": energy, "contacts": contacts}
+
+
+def _string_list(names) -> str:
+    """Names stored as one newline-separated string (one name a line)."""
+    return "\n".join(str(x) for x in names)
+
+
+def model_datasets(model: Model) -> tuple[dict, dict]:
+    """The model as stored in /model (groups of datasets) and their units."""
+    geo = model.geometry
+    n = model.nfree
+    bodies = {
+        "name": _string_list(model.body_names[:n]),
+        "shape": _string_list(model.body_shape[:n]),
+        "material": _string_list([model.material_names[m] for m in geo.material[:n]]),
+        "mass": geo.mass[:n].copy(),
+        "principal_inertia": geo.inertia[:n].copy(),
+        "radius": geo.radius[:n].copy(),
+        "initial_position": model.initial["pos"][:n].copy(),
+        "initial_orientation": model.initial["quat"][:n].copy(),
+    }
+    supports = {
+        "name": _string_list(model.body_names[n:]),
+        "material": _string_list([model.material_names[m] for m in geo.material[n:]]),
+        "position": model.initial["pos"][n:].copy(),
+        "orientation": model.initial["quat"][n:].copy(),
+        "radius": geo.radius[n:].copy(),
+    }
+    features = {
+        "vert_start": geo.vert_start, "vertices": geo.body_vertices, "edge_start": geo.edge_start,
+        "edges": geo.edges, "face_start": geo.face_start, "face_offsets": geo.face_offsets,
+        "face_vertex": geo.face_vertex, "face_normals": geo.body_normals,
+    }
+    mats = {
+        "name": _string_list(model.material_names),
+        "density": np.array([model.scenario.materials[m].density for m in model.material_names]),
+    }
+    law = {"kn": model.law.kn, "en2": model.law.en2, "kt": model.law.kt, "mu": model.law.mu}
+    ts = model.time_step
+    step = {"dt": float(ts.dt), "critical": float(ts.critical) if math.isfinite(ts.critical) else -1.0,
+            "skin": float(model.skin), "gravity": model.gravity.copy()}
+    groups = {"bodies": bodies, "supports": supports, "features": features, "materials": mats,
+              "interactions": law, "time_step": step}
+    units = {
+        "bodies/name": "1", "bodies/shape": "1", "bodies/material": "1", "bodies/mass": "kg",
+        "bodies/principal_inertia": "kg m2", "bodies/radius": "m", "bodies/initial_position": "m",
+        "bodies/initial_orientation": "1", "supports/name": "1", "supports/material": "1",
+        "supports/position": "m", "supports/orientation": "1", "supports/radius": "m",
+        "features/vert_start": "1", "features/vertices": "m", "features/edge_start": "1",
+        "features/edges": "1", "features/face_start": "1", "features/face_offsets": "1",
+        "features/face_vertex": "1", "features/face_normals": "1", "materials/name": "1",
+        "materials/density": "kg/m3", "interactions/kn": "N/m", "interactions/en2": "1",
+        "interactions/kt": "N/m", "interactions/mu": "1", "time_step/dt": "s",
+        "time_step/critical": "s", "time_step/skin": "m", "time_step/gravity": "m/s2",
+    }
+    return groups, units
+
+
+class Rows:
+    """Series rows gathered between two commits."""
+
+    def __init__(self):
+        self.snapshots, self.energy, self.contacts = [], [], []
+
+    def record(self, sim: Simulation) -> None:
+        n = sim.model.nfree
+        st = sim.state
+        t = sim.time
+        self.snapshots.append({"time": t, "position": st.pos[:n].copy(), "orientation": st.quat[:n].copy(),
+                               "velocity": st.vel[:n].copy(), "angular_velocity": st.angvel[:n].copy()})
+        e = sim.energies()
+        row = {"time": t}
+        row.update({k: e[k] for k in ENERGY_TERMS})
+        self.energy.append(row)
+        c = sim.contact_counts()
+        crow = {"time": t}
+        crow.update(c)
+        self.contacts.append(crow)
+
+    def take(self, specs: dict) -> dict:
+        out = {}
+        for group, rows in (("snapshots", self.snapshots), ("energy", self.energy), ("contacts", self.contacts)):
+            out[group] = {}
+            for name, spec in specs[group].items():
+                if rows:
+                    out[group][name] = np.array([r[name] for r in rows], dtype=spec.dtype)
+                else:
+                    out[group][name] = np.zeros((0,) + tuple(spec.row_shape), dtype=spec.dtype)
+        self.snapshots, self.energy, self.contacts = [], [], []
+        return out
+
+
+def checkpoint_units() -> dict:
+    units = {name: STATE_UNITS[name] for name in STATE_FIELDS}
+    units.update({"contact_" + k: CONTACT_UNITS[k] for k in CONTACT_FIELDS})
+    units.update({"pair_i": "1", "pair_j": "1", "pair_ref_pos": "m", "counts": "1", "energy_acc": "J",
+                  "initial_energy": "J", "step": "1", "time": "s", "dt": "s"})
+    return units
+
+
+class _Interrupt:
+    """SIGINT/SIGTERM set a flag; the loop checkpoints at the next step boundary."""
+
+    def __init__(self):
+        self.requested = None
+        self._old = {}
+
+    def __enter__(self):
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._old[sig] = signal.signal(sig, self._handler)
+            except ValueError:  # not the main thread
+                pass
+        return self
+
+    def _handler(self, signum, frame):
+        if self.requested is not None:  # second signal: give up at once
+            raise KeyboardInterrupt
+        self.requested = signal.Signals(signum).name
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
+class Progress:
+    def __init__(self, quiet: bool, total_steps: int, dt: float, stream=None):
+        self.quiet = quiet
+        self.total = total_steps
+        self.dt = dt
+        self.stream = stream or sys.stderr
+        self.start_wall = _time.perf_counter()
+        self.start_step = None
+        self.last = 0.0
+
+    def update(self, step: int, force: bool = False) -> None:
+        if self.quiet:
+            return
+        now = _time.perf_counter()
+        if self.start_step is None:
+            self.start_step = step
+        if not force and now - self.last < 0.5:
+            return
+        self.last = now
+        wall = now - self.start_wall
+        done = step - self.start_step
+        rate = done / wall if wall > 0 else 0.0
+        eta = (self.total - step) / rate if rate > 0 else float("nan")
+        self.stream.write(f"\r  t = {step * self.dt:.4f} / {self.total * self.dt:.4f} s   wall {wall:7.1f} s   "
+                          f"{rate:9.0f} steps/s   ETA {eta:7.1f} s ")
+        self.stream.flush()
+
+    def close(self) -> None:
+        if not self.quiet:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+@dataclass
+class RunResult:
+    path: Path
+    status: str
+    steps: int
+    time: float
+    wall: float
+    message: str = ""
+
+
+def run_scenario(scenario, output: Path | str | None = None, *, resume: bool = False, overwrite: bool = False,
+                 quiet: bool = False, allow_unstable_dt: bool | None = None, stop_after_steps: int | None = None,
+                 model: Model | None = None) -> RunResult:
+    """Run (or resume) a scenario into an HDF5 run file.
+
+    stop_after_steps: stop (as if interrupted) once this many steps are done;
+    used by tests to produce an interrupted run.
+    """
+    from .engine.simulation import Simulation
+    path = Path(output if output is not None else scenario.output.file)
+    if model is None:
+        model = build_model(scenario, allow_unstable_dt=allow_unstable_dt)
+    sched = Schedule.of(model)
+    specs = series_specs(model)
+    sim = Simulation(model)
+    rows = Rows()
+    if resume:
+        try:
+            store = RunStore.open_resume(path, scenario_hash=scenario.canonical_hash)
+        except StoreError as exc:
+            raise RunError(str(exc)) from exc
+        store.truncate_to_checkpoint()
+        sim.restore(store.load_checkpoint())
+        if sim.dt != sched.dt:
+            raise RunError(f"{path}: the checkpoint was made with dt = {sim.dt}, the scenario now gives {sched.dt}")
+    else:
+        if path.exists() and not overwrite:
+            raise RunError(f"{path}: the output file exists; pass --overwrite to replace it or --resume to continue it")
+        sim.initialise()
+        groups, units = model_datasets(model)
+        try:
+            store = RunStore.create(path, scenario_text=scenario.text, scenario_hash=scenario.canonical_hash,
+                                    title=scenario.title, model=groups, model_units=units, series=specs,
+                                    attrs={"total_steps": sched.total_steps, "dt": sched.dt,
+                                           "source": str(scenario.source)},
+                                    overwrite=overwrite)
+        except StoreError as exc:
+            raise RunError(str(exc)) from exc
+        rows.record(sim)
+        store.commit(rows.take(specs), sim.checkpoint(), checkpoint_units(), status="running")
+    ckpt_units = checkpoint_units()
+    progress = Progress(quiet, sched.total_steps, sched.dt)
+    wall0 = _time.perf_counter()
+    status, message = "complete", ""
+    with _Interrupt() as interrupt:
+        try:
+            while sim.step < sched.total_steps:
+                target = min(sched.total_steps, (sim.step // sched.snapshot_steps + 1) * sched.snapshot_steps)
+                if stop_after_steps is not None:
+                    target = min(target, max(stop_after_steps, sim.step + 1))
+                sim.advance(target - sim.step)
+                on_snapshot = sim.step % sched.snapshot_steps == 0 or sim.step == sched.total_steps
+                if on_snapshot:
+                    rows.record(sim)
+                    sim.check_energy()
+                progress.update(sim.step)
+                stopping = interrupt.requested is not None or (
+                    stop_after_steps is not None and sim.step >= stop_after_steps)
+                if sim.step % sched.checkpoint_steps == 0 or sim.step == sched.total_steps or stopping:
+                    done = sim.step == sched.total_steps
+                    store.commit(rows.take(specs), sim.checkpoint(), ckpt_units,
+                                 status="complete" if done else ("interrupted" if stopping else "running"))
+                if stopping and sim.step < sched.total_steps:
+                    status = "interrupted"
+                    message = (f"interrupted ({interrupt.requested or 'stop requested'}) at t = {sim.time:.6g} s; "
+                               f"checkpoint written, continue with --resume")
+                    break
+        except EngineError as exc:
+            # keep the last good checkpoint; the series rows since then are dropped with the bad state
+            store.commit(None, None, None, status="failed", attrs={"failure": str(exc)})
+            progress.close()
+            raise RunError(f"run stopped: {exc}; the last checkpoint in {path} is still usable",
+                           exit_code=3) from exc
+    progress.update(sim.step, force=True)
+    progress.close()
+    if status == "complete":
+        store.finish("complete", attrs={"wall_time_last_session": _time.perf_counter() - wall0})
+    return RunResult(path=path, status=status, steps=sim.step, time=sim.time,
+                     wall=_time.perf_counter() - wall0, message=message)
