@@ -1,0 +1,56 @@
+"""Shared builders for scenario-driven tests."""
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+import tomli_w
+
+from dembox.scenario import parse_scenario
+
+BRICK = [0.031, 0.015, 0.008]   # m, the paper's brick (outer size)
+BRICK_SUPPORT = dict(kn=1.0e5, en2=0.53, kt_kn=0.42, mu=0.46)   # Table 1, brick/support
+BRICK_BRICK = dict(kn=1.0e5, en2=0.13, kt_kn=0.27, mu=0.86)     # Table 1, brick/brick
+
+
+def base_scenario(**simulation) -> dict:
+    sim = {"dt": "auto", "duration": 0.1, "gravity": [0.0, -9.81, 0.0], "seed": 1}
+    sim.update(simulation)
+    return {
+        "format": 1,
+        "title": "test",
+        "simulation": sim,
+        "output": {"file": "test.h5", "snapshot_every": 1.0e-3, "checkpoint_every": 0.05},
+        "materials": {"brick": {"density": 1700.0}, "forex": {"density": 1400.0}},
+        "interactions": [],
+        "shapes": {"brick": {"type": "box", "size": list(BRICK), "radius": 0.001}},
+        "bodies": [],
+        "supports": [],
+    }
+
+
+def add_pair(doc: dict, a: str, b: str, law: dict) -> dict:
+    doc["interactions"].append({"pair": [a, b], **law})
+    return doc
+
+
+def floor(doc: dict, material: str = "forex", size: float = 2.0, radius: float = 0.001) -> dict:
+    doc["supports"].append({"name": "floor", "type": "rectangle", "material": material,
+                            "origin": [-size / 2, 0.0, -size / 2], "u": [size, 0.0, 0.0],
+                            "v": [0.0, 0.0, size], "radius": radius})
+    return doc
+
+
+def scenario(doc: dict):
+    return parse_scenario(tomli_w.dumps(copy.deepcopy(doc)), source="<test>")
+
+
+def write_scenario(doc: dict, path) -> str:
+    path.write_text(tomli_w.dumps(doc))
+    return str(path)
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(12345)

@@ -1,0 +1,224 @@
+"""The run command end to end: output file, resume bit for bit, interruption, bad input."""
+from __future__ import annotations
+
+import hashlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import tomli_w
+from click.testing import CliRunner
+
+from conftest import BRICK_SUPPORT, add_pair, base_scenario, floor, write_scenario
+from dembox.cli import main
+from dembox.run import run_scenario
+from dembox.scenario import load_scenario
+from dembox.store import read_run
+
+REPO = Path(__file__).resolve().parents[1]
+DEMBOX = [sys.executable, "-m", "dembox"]
+
+
+def drop_doc(duration=0.15):
+    doc = base_scenario(duration=duration)
+    doc["output"]["checkpoint_every"] = 0.02
+    doc["bodies"] = [{"shape": "brick", "material": "brick", "position": [0.0, 0.05, 0.0],
+                      "orientation_deg": [20.0, 0.0, 30.0], "velocity": [0.3, 0.0, 0.0],
+                      "angular_velocity": [0.0, 0.0, 5.0]}]
+    add_pair(doc, "brick", "forex", BRICK_SUPPORT)
+    floor(doc)
+    return doc
+
+
+def everything(path):
+    """All series and the checkpoint of a run file, as arrays."""
+    with read_run(path) as run:
+        out = {f"{g}/{k}": v for g in run.series_groups for k, v in run.series(g).items()}
+        out.update({f"checkpoint/{k}": np.asarray(v) for k, v in run.load_checkpoint().items()})
+        status = run.status
+    return out, status
+
+
+def assert_identical(a, b):
+    assert sorted(a) == sorted(b)
+    for k in a:
+        assert a[k].shape == b[k].shape, k
+        assert a[k].tobytes() == b[k].tobytes(), k      # bit for bit
+
+
+# 9 ----------------------------------------------------------------------- resume
+def test_interrupted_then_resumed_run_is_bit_identical(tmp_path):
+    sc_path = write_scenario(drop_doc(), tmp_path / "drop.toml")
+    sc = load_scenario(sc_path)
+    whole = run_scenario(sc, tmp_path / "whole.h5", quiet=True)
+    assert whole.status == "complete"
+    part = run_scenario(sc, tmp_path / "part.h5", quiet=True, stop_after_steps=whole.steps // 2 + 37)
+    assert part.status == "interrupted"
+    _, status = everything(tmp_path / "part.h5")
+    assert status == "interrupted"
+    resumed = run_scenario(sc, tmp_path / "part.h5", quiet=True, resume=True)
+    assert resumed.status == "complete"
+    a, sa = everything(tmp_path / "whole.h5")
+    b, sb = everything(tmp_path / "part.h5")
+    assert sa == sb == "complete"
+    assert_identical(a, b)
+
+
+def test_kill_9_leaves_a_resumable_file_with_the_same_result(tmp_path):
+    doc = drop_doc(duration=0.6)
+    doc["simulation"]["dt"] = 2.0e-6          # slow enough to be killed mid-run
+    doc["output"]["checkpoint_every"] = 0.01
+    sc_path = write_scenario(doc, tmp_path / "drop.toml")
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    ref = subprocess.run(DEMBOX + ["run", sc_path, "-o", str(tmp_path / "ref.h5"), "--quiet"],
+                         env=env, capture_output=True, text=True, timeout=600)
+    assert ref.returncode == 0, ref.stderr
+    out = tmp_path / "killed.h5"
+    proc = subprocess.Popen(DEMBOX + ["run", sc_path, "-o", str(out), "--quiet"], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline:          # wait for a few checkpoints, then kill without warning
+        if out.exists():
+            with read_run(out) as run:
+                if run.checkpoint_attrs.get("step", 0) > 0:
+                    break
+        time.sleep(0.05)
+    time.sleep(0.3)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    info = subprocess.run(DEMBOX + ["info", str(out)], env=env, capture_output=True, text=True)
+    assert info.returncode == 0, info.stderr
+    assert "running" in info.stdout            # killed: never marked complete
+    res = subprocess.run(DEMBOX + ["run", sc_path, "-o", str(out), "--resume", "--quiet"],
+                         env=env, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    a, _ = everything(tmp_path / "ref.h5")
+    b, _ = everything(out)
+    assert_identical(a, b)
+
+
+def test_resume_refuses_a_changed_scenario(tmp_path):
+    doc = drop_doc()
+    sc_path = write_scenario(doc, tmp_path / "drop.toml")
+    run_scenario(load_scenario(sc_path), tmp_path / "x.h5", quiet=True, stop_after_steps=100)
+    doc["interactions"][0]["mu"] = 0.5
+    write_scenario(doc, tmp_path / "drop.toml")
+    before = (tmp_path / "x.h5").read_bytes()
+    r = CliRunner().invoke(main, ["run", sc_path, "-o", str(tmp_path / "x.h5"), "--resume", "--quiet"])
+    assert r.exit_code == 2
+    assert "changed" in r.output
+    assert (tmp_path / "x.h5").read_bytes() == before
+
+
+def test_sigint_writes_a_checkpoint_and_exits_cleanly(tmp_path):
+    doc = drop_doc(duration=2.0)
+    doc["simulation"]["dt"] = 2.0e-6
+    sc_path = write_scenario(doc, tmp_path / "drop.toml")
+    out = tmp_path / "int.h5"
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    proc = subprocess.Popen(DEMBOX + ["run", sc_path, "-o", str(out), "--quiet"], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not out.exists():
+        time.sleep(0.05)
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "--resume" in err
+    with read_run(out) as run:
+        assert run.status == "interrupted"
+        assert run.checkpoint_attrs["step"] > 0
+        assert run.rows("snapshots") >= 1
+
+
+# 10 --------------------------------------------------------------------- bad input
+def _cli_refuses(tmp_path, doc, key, *fragments, args=()):
+    out = tmp_path / "never.h5"
+    doc["output"]["file"] = str(out)
+    sc_path = write_scenario(doc, tmp_path / "bad.toml")
+    r = CliRunner().invoke(main, ["run", sc_path, "--quiet", *args])
+    assert r.exit_code == 2, r.output
+    assert key in r.output
+    for f in fragments:
+        assert f in r.output
+    assert not out.exists()
+    assert not (tmp_path / "never.h5.tmp").exists()
+    return r.output
+
+
+@pytest.mark.parametrize("mutate,key,fragments", [
+    (lambda d: d["interactions"][0].update(en2=1.5), "interactions[0].en2", ("(0, 1]", "1.5")),
+    (lambda d: d["interactions"][0].update(en2=0.0), "interactions[0].en2", ("(0, 1]",)),
+    (lambda d: d["interactions"][0].update(kn=-1.0), "interactions[0].kn", ("-1",)),
+    (lambda d: d["interactions"][0].update(mu=-0.1), "interactions[0].mu", ()),
+    (lambda d: d["interactions"][0].update(kt_kn=-0.1), "interactions[0].kt_kn", ()),
+    (lambda d: d["materials"]["brick"].update(density=0.0), "materials.brick.density", ()),
+    (lambda d: d["simulation"].update(dt=0.0), "simulation.dt", ()),
+    (lambda d: d["simulation"].update(durration=1.0), "simulation.durration", ("did you mean 'duration'",)),
+    (lambda d: d["bodies"][0].pop("orientation_deg") and d["bodies"][0].update(orientation=[1.0, 0.1, 0.0, 0.0]),
+     "bodies[0].orientation", ("unit",)),
+    (lambda d: d.update(interactions=[]), "interactions", ('"brick", "forex"',)),
+    (lambda d: d["shapes"].update(bad={"type": "polyhedron", "radius": 0.001,
+                                       "vertices": [[0, 0, 0], [1, 0, 0], [1, 1, 0.2], [0, 1, 0], [0.5, 0.5, 1]],
+                                       "faces": [[0, 1, 2, 3], [0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]]}),
+     "shapes.bad.faces", ("planar",)),
+    (lambda d: d["shapes"].update(flat={"type": "polyhedron", "radius": 0.001,
+                                        "vertices": [[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]],
+                                        "faces": [[0, 1, 2], [0, 1, 3], [1, 2, 3], [0, 2, 3], [0, 0, 1]]}),
+     "shapes.flat.faces", ()),
+])
+def test_cli_refuses_bad_input_with_status_2_and_no_file(tmp_path, mutate, key, fragments):
+    doc = drop_doc()
+    mutate(doc)
+    _cli_refuses(tmp_path, doc, key, *fragments)
+
+
+def test_cli_refuses_a_dt_above_the_stable_limit(tmp_path):
+    doc = drop_doc()
+    doc["simulation"]["dt"] = 1.0e-3
+    text = _cli_refuses(tmp_path, doc, "simulation.dt", "critical time step", "--allow-unstable-dt")
+    assert "1.000e-03" in text
+
+
+def test_bad_input_leaves_an_existing_output_untouched(tmp_path):
+    out = tmp_path / "keep.h5"
+    out.write_bytes(b"precious")
+    doc = drop_doc()
+    doc["interactions"][0]["en2"] = 2.0
+    doc["output"]["file"] = str(out)
+    sc_path = write_scenario(doc, tmp_path / "bad.toml")
+    r = CliRunner().invoke(main, ["run", sc_path, "--quiet", "--overwrite"])
+    assert r.exit_code == 2
+    assert out.read_bytes() == b"precious"
+
+
+def test_existing_output_is_not_overwritten_without_the_flag(tmp_path):
+    out = tmp_path / "keep.h5"
+    out.write_bytes(b"precious")
+    sc_path = write_scenario(drop_doc(), tmp_path / "ok.toml")
+    r = CliRunner().invoke(main, ["run", sc_path, "-o", str(out), "--quiet"])
+    assert r.exit_code == 2 and "exists" in r.output
+    assert out.read_bytes() == b"precious"
+
+
+def test_check_prints_the_plan(tmp_path):
+    r = CliRunner().invoke(main, ["check", str(REPO / "scenarios" / "brick_drop.toml")])
+    assert r.exit_code == 0, r.output
+    for fragment in ("mass 0.0062", "critical time step", "brick / forex", "time step used"):
+        assert fragment in r.output
+
+
+def test_info_reads_a_finished_run(tmp_path):
+    sc_path = write_scenario(drop_doc(), tmp_path / "ok.toml")
+    out = tmp_path / "ok.h5"
+    r = CliRunner().invoke(main, ["run", sc_path, "-o", str(out), "--quiet"])
+    assert r.exit_code == 0, r.output
+    r = CliRunner().invoke(main, ["info", str(out), "--rebound"])
+    assert r.exit_code == 0, r.output
+    assert "complete" in r.output and "(v_out / v_in)^2" in r.output
