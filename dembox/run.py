@@ -217,30 +217,29 @@ class _Interrupt:
 
 
 class Progress:
-    def __init__(self, quiet: bool, total_steps: int, dt: float, stream=None):
+    """One line on stderr: simulated time, wall time, steps/s, ETA (refreshed twice a second)."""
+
+    def __init__(self, quiet: bool, total_steps: int, dt: float, first_step: int, stream=None):
         self.quiet = quiet
         self.total = total_steps
         self.dt = dt
         self.stream = stream or sys.stderr
         self.start_wall = _time.perf_counter()
-        self.start_step = None
-        self.last = 0.0
+        self.start_step = first_step
+        self.last = self.start_wall
 
     def update(self, step: int, force: bool = False) -> None:
         if self.quiet:
             return
         now = _time.perf_counter()
-        if self.start_step is None:
-            self.start_step = step
         if not force and now - self.last < 0.5:
             return
         self.last = now
         wall = now - self.start_wall
-        done = step - self.start_step
-        rate = done / wall if wall > 0 else 0.0
-        eta = (self.total - step) / rate if rate > 0 else float("nan")
+        rate = (step - self.start_step) / wall if wall > 0 else 0.0
+        eta = f"{(self.total - step) / rate:7.1f} s" if rate > 0 else "      ?  "
         self.stream.write(f"\r  t = {step * self.dt:.4f} / {self.total * self.dt:.4f} s   wall {wall:7.1f} s   "
-                          f"{rate:9.0f} steps/s   ETA {eta:7.1f} s ")
+                          f"{rate:9.0f} steps/s   ETA {eta} ")
         self.stream.flush()
 
     def close(self) -> None:
@@ -300,7 +299,7 @@ def run_scenario(scenario, output: Path | str | None = None, *, resume: bool = F
         rows.record(sim)
         store.commit(rows.take(specs), sim.checkpoint(), checkpoint_units(), status="running")
     ckpt_units = checkpoint_units()
-    progress = Progress(quiet, sched.total_steps, sched.dt)
+    progress = Progress(quiet, sched.total_steps, sched.dt, sim.step)
     wall0 = _time.perf_counter()
     status, message = "complete", ""
     with _Interrupt() as interrupt:

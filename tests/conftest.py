@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import copy
+import math
 
 import numpy as np
 import pytest
@@ -49,6 +50,22 @@ def scenario(doc: dict):
 def write_scenario(doc: dict, path) -> str:
     path.write_text(tomli_w.dumps(doc))
     return str(path)
+
+
+# reference rotation matrices about the world axes (independent of dembox.shapes)
+def rx(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+
+
+def ry(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+def rz(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
 
 
 @pytest.fixture

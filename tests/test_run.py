@@ -222,3 +222,26 @@ def test_info_reads_a_finished_run(tmp_path):
     r = CliRunner().invoke(main, ["info", str(out), "--rebound"])
     assert r.exit_code == 0, r.output
     assert "complete" in r.output and "(v_out / v_in)^2" in r.output
+
+
+def test_unstable_dt_is_stopped_by_the_guard_and_the_checkpoint_survives(tmp_path):
+    """Forced past the stability limit, the run must stop with a message, not explode silently."""
+    doc = drop_doc(duration=0.3)
+    doc["bodies"][0]["position"] = [0.0, 0.0049, 0.0]          # resting contact from the start
+    doc["bodies"][0]["orientation_deg"] = [90.0, 0.0, 0.0]
+    doc["bodies"][0]["velocity"] = [0.0, 0.0, 0.0]
+    doc["bodies"][0]["angular_velocity"] = [0.0, 0.0, 0.0]
+    doc["interactions"][0]["en2"] = 1.0                        # no hysteresis to hide the growth
+    doc["simulation"]["dt"] = 4.0e-4                           # ~8x the critical step
+    out = tmp_path / "unstable.h5"
+    sc_path = write_scenario(doc, tmp_path / "unstable.toml")
+    r = CliRunner().invoke(main, ["run", sc_path, "-o", str(out), "--quiet", "--allow-unstable-dt"])
+    assert r.exit_code == 3, r.output
+    assert "unstable" in r.output or "non-finite" in r.output
+    assert "checkpoint" in r.output
+    with read_run(out) as run:
+        assert run.status == "failed"
+        assert run.has_checkpoint
+        assert "failure" in run.attrs
+        ck = run.load_checkpoint()
+    assert np.all(np.isfinite(ck["pos"])) and np.all(np.isfinite(ck["vel"]))

@@ -103,19 +103,7 @@ def refuse(d, key, expected=(), found=()):
 
 
 # ----------------------------------------------------------------- rotation helpers
-def rx(a):
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-
-
-def ry(a):
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-
-
-def rz(a):
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+from conftest import rx, ry, rz  # noqa: E402  (reference rotation matrices)
 
 
 def qmat(q):

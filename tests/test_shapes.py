@@ -241,19 +241,7 @@ def qmc_mass_properties(s: Shape, m=18, seed=7):
 # --------------------------------------------------------------------------- #
 # quaternions
 # --------------------------------------------------------------------------- #
-def rx(a):
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-
-
-def ry(a):
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-
-
-def rz(a):
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+from conftest import rx, ry, rz  # noqa: E402  (reference rotation matrices)
 
 
 def test_quaternion_conventions():

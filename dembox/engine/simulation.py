@@ -196,8 +196,8 @@ class Simulation:
                  + size_scale + 1e-300)
         if mech - mech0 > tolerance * scale:
             raise EngineError(
-                f"energy grew by {mech - mech0:.4g} J (more than {tolerance:.0%} of the "
-                f"{scale:.4g} J available) by t = {self.time:.6g} s: the run is unstable; "
+                f"the mechanical energy grew by {mech - mech0:.4g} J by t = {self.time:.6g} s, "
+                f"more than {tolerance:.0%} of the {scale:.4g} J the bodies could have gained: the run is unstable; "
                 "lower dt (or use dt = \"auto\") or the stiffness")
 
     # ------------------------------------------------------------------ checkpoints
