@@ -24,14 +24,17 @@ Law = namedtuple("Law", ["kn", "en2", "kt", "mu"])
 State = namedtuple("State", [
     "pos", "quat", "vel", "angvel", "angvel_half", "angmom", "acc", "angacc", "force", "torque",
     "rot", "world_vertices", "world_normals"])
-ContactBuffer = namedtuple("ContactBuffer", [
-    "body_i", "body_j", "key", "kind", "feature_i", "feature_j", "point", "normal", "overlap",
-    "fn", "ft"])
-Pairs = namedtuple("Pairs", ["pair_i", "pair_j", "ref_pos"])
+#: contact groups: one per vertex of a body near another body, one per close edge pair
+#: (topology from the Verlet list, force history, this step's force, cumulative dissipation)
+Contacts = namedtuple("Contacts", [
+    "body_i", "body_j", "key", "side", "vertex", "other", "feat_start", "feat_stop",
+    "kind", "fn", "ft", "overlap", "point", "normal", "force", "diss_normal", "diss_friction"])
+#: the candidate features of the other body listed for each vertex group
+Features = namedtuple("Features", ["ftype", "findex"])
 
 #: state arrays written to checkpoints (all of them are needed to resume bit for bit)
 STATE_FIELDS = ("pos", "quat", "vel", "angvel", "angmom", "acc", "angacc", "force", "torque")
-CONTACT_FIELDS = ContactBuffer._fields
+CONTACT_FIELDS = Contacts._fields
 
 
 @dataclass

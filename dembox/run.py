@@ -44,8 +44,9 @@ CONTACT_COUNTS = {
 
 STATE_UNITS = {"pos": "m", "quat": "1", "vel": "m/s", "angvel": "rad/s", "angmom": "kg m2/s",
                "acc": "m/s2", "angacc": "rad/s2", "force": "N", "torque": "N m"}
-CONTACT_UNITS = {"body_i": "1", "body_j": "1", "key": "1", "kind": "1", "feature_i": "1",
-                 "feature_j": "1", "point": "m", "normal": "1", "overlap": "m", "fn": "N", "ft": "N"}
+CONTACT_UNITS = {"body_i": "1", "body_j": "1", "key": "1", "side": "1", "vertex": "1", "other": "1",
+                 "feat_start": "1", "feat_stop": "1", "kind": "1", "fn": "N", "ft": "N", "overlap": "m",
+                 "point": "m", "normal": "1", "force": "N", "diss_normal": "J", "diss_friction": "J"}
 
 
 class RunError(Exception):
@@ -186,7 +187,8 @@ class Rows:
 def checkpoint_units() -> dict:
     units = {name: STATE_UNITS[name] for name in STATE_FIELDS}
     units.update({"contact_" + k: CONTACT_UNITS[k] for k in CONTACT_FIELDS})
-    units.update({"pair_i": "1", "pair_j": "1", "pair_ref_pos": "m", "counts": "1", "energy_acc": "J",
+    units.update({"feature_type": "1", "feature_index": "1", "ref_pos": "m", "ref_quat": "1",
+                  "counts": "1", "energy_acc": "J",
                   "initial_energy": "J", "step": "1", "time": "s", "dt": "s"})
     return units
 

@@ -44,7 +44,7 @@ def run_until_contact_ends(sim: Simulation, max_steps: int = 200000):
     for _ in range(max_steps):
         v_prev = sim.state.vel[0].copy()
         sim.advance(1)
-        n = int(sim.counts[0])
+        n = sim.n_contacts
         if n:
             if not touched:
                 touched, v_in = True, v_prev
@@ -260,8 +260,8 @@ def test_colliding_bricks_conserve_momentum():
     touched = False
     for _ in range(100):
         sim.advance(100)
-        touched |= int(sim.counts[0]) > 0
-    assert touched and int(sim.counts[0]) == 0     # they met and separated
+        touched |= sim.n_contacts > 0
+    assert touched and sim.n_contacts == 0     # they met and separated
     p = np.sum(m * sim.state.vel[:2], axis=0)
     L = angular_momentum(sim)
     assert np.linalg.norm(p - p0) <= 1e-10 * np.linalg.norm(p0)
@@ -275,8 +275,8 @@ def test_frictionless_elastic_collision_conserves_kinetic_energy():
     touched = False
     for _ in range(100):
         sim.advance(100)
-        touched |= int(sim.counts[0]) > 0
-    assert touched and int(sim.counts[0]) == 0
+        touched |= sim.n_contacts > 0
+    assert touched and sim.n_contacts == 0
     assert sim.energies()["kinetic"] == pytest.approx(e0, rel=0.005)
 
 

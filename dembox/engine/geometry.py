@@ -8,7 +8,7 @@ import math
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def quat_multiply(aw, ax, ay, az, bw, bx, by, bz):
     """Hamilton product a * b (paper, Eq. 12)."""
     return (aw * bw - ax * bx - ay * by - az * bz,
@@ -32,12 +32,12 @@ def quat_to_matrix_into(q, out):
     out[2, 2] = 1.0 - 2.0 * (x * x + y * y)
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def cross(ax, ay, az, bx, by, bz):
     return (ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx)
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always')
 def closest_on_segment(px, py, pz, ax, ay, az, bx, by, bz):
     """Parameter t in [0, 1] of the point of segment [a, b] closest to p."""
     ex, ey, ez = bx - ax, by - ay, bz - az

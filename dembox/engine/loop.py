@@ -15,22 +15,28 @@ Step 5 is the trapezoidal rule of Eq. 9 applied to Euler's equations written in
 their conservative form d(R I* R^T w)/dt = M; it keeps the total angular
 momentum of colliding bodies exact to rounding, which the paper's update of w
 itself does not.
+
+Parallel and deterministic: bodies and contact groups are processed with
+numba.prange, each writing only its own slots; the forces on a body are summed
+over its contact groups in a fixed order (the body's group list), so results
+do not depend on the number of threads.
 """
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from .contact_law import normal_elastic_energy, normal_force
-from .detection import build_pairs, narrow_phase_pair, pairs_outdated
+from .detection import (FEATURE_NONE, FEATURE_VERTEX, KIND_EDGE_EDGE, KIND_NONE, SIDE_EDGE_EDGE,
+                        SIDE_VERTEX_OF_I, closest_feature, closest_listed_feature, edge_edge_contact,
+                        vertex_kind)
 from .geometry import quat_multiply, quat_to_matrix_into
 
 STATUS_OK = 0
-STATUS_GROW_CONTACTS = 1
-STATUS_GROW_PAIRS = 2
-STATUS_NONFINITE = 3
+STATUS_REBUILD = 1
+STATUS_NONFINITE = 2
 
-# energy accumulator slots (J)
+# global energy accumulator slots (J), fed by the contact groups that disappear at rebuilds
 E_DISS_NORMAL_BB = 0
 E_DISS_NORMAL_BS = 1
 E_DISS_FRICTION_BB = 2
@@ -39,31 +45,49 @@ N_ENERGY_ACC = 4
 
 
 @njit(cache=True)
+def advanced_quat(q, w, wd, dt):
+    """q + q' dt + q'' dt^2 / 2, normalised (Eqs. 9-11), with world w and w'."""
+    a0, a1, a2, a3 = quat_multiply(0.0, w[0], w[1], w[2], q[0], q[1], q[2], q[3])
+    c0, c1, c2, c3 = quat_multiply(0.0, w[0], w[1], w[2], a0, a1, a2, a3)
+    d0, d1, d2, d3 = quat_multiply(0.0, wd[0], wd[1], wd[2], q[0], q[1], q[2], q[3])
+    h1 = 0.5 * dt
+    h2 = 0.5 * dt * dt
+    n0 = q[0] + h1 * a0 + h2 * (0.5 * d0 + 0.25 * c0)
+    n1 = q[1] + h1 * a1 + h2 * (0.5 * d1 + 0.25 * c1)
+    n2 = q[2] + h1 * a2 + h2 * (0.5 * d2 + 0.25 * c2)
+    n3 = q[3] + h1 * a3 + h2 * (0.5 * d3 + 0.25 * c3)
+    inv = 1.0 / math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
+    return n0 * inv, n1 * inv, n2 * inv, n3 * inv
+
+
+@njit(cache=True)
+def _body_geometry(geo, st, b):
+    quat_to_matrix_into(st.quat[b], st.rot[b])
+    R = st.rot[b]
+    for v in range(geo.vert_start[b], geo.vert_start[b + 1]):
+        x, y, z = geo.body_vertices[v, 0], geo.body_vertices[v, 1], geo.body_vertices[v, 2]
+        for k in range(3):
+            st.world_vertices[v, k] = st.pos[b, k] + R[k, 0] * x + R[k, 1] * y + R[k, 2] * z
+    for f in range(geo.face_start[b], geo.face_start[b + 1]):
+        x, y, z = geo.body_normals[f, 0], geo.body_normals[f, 1], geo.body_normals[f, 2]
+        for k in range(3):
+            st.world_normals[f, k] = R[k, 0] * x + R[k, 1] * y + R[k, 2] * z
+
+
+@njit(cache=True, parallel=True)
 def update_world_geometry(geo, st, first, last):
     """Rotation matrices, world vertices and face normals of bodies first..last-1."""
-    for b in range(first, last):
-        quat_to_matrix_into(st.quat[b], st.rot[b])
-        R = st.rot[b]
-        for v in range(geo.vert_start[b], geo.vert_start[b + 1]):
-            x, y, z = geo.body_vertices[v, 0], geo.body_vertices[v, 1], geo.body_vertices[v, 2]
-            for k in range(3):
-                st.world_vertices[v, k] = st.pos[b, k] + R[k, 0] * x + R[k, 1] * y + R[k, 2] * z
-        for f in range(geo.face_start[b], geo.face_start[b + 1]):
-            x, y, z = geo.body_normals[f, 0], geo.body_normals[f, 1], geo.body_normals[f, 2]
-            for k in range(3):
-                st.world_normals[f, k] = R[k, 0] * x + R[k, 1] * y + R[k, 2] * z
+    for b in prange(first, last):
+        _body_geometry(geo, st, b)
 
 
 @njit(cache=True)
 def angular_velocity_from_momentum(geo, st, b, lx, ly, lz):
     """w = R I*^-1 R^T L for body b (world frame)."""
     R = st.rot[b]
-    bx = R[0, 0] * lx + R[1, 0] * ly + R[2, 0] * lz
-    by = R[0, 1] * lx + R[1, 1] * ly + R[2, 1] * lz
-    bz = R[0, 2] * lx + R[1, 2] * ly + R[2, 2] * lz
-    bx *= geo.inv_inertia[b, 0]
-    by *= geo.inv_inertia[b, 1]
-    bz *= geo.inv_inertia[b, 2]
+    bx = (R[0, 0] * lx + R[1, 0] * ly + R[2, 0] * lz) * geo.inv_inertia[b, 0]
+    by = (R[0, 1] * lx + R[1, 1] * ly + R[2, 1] * lz) * geo.inv_inertia[b, 1]
+    bz = (R[0, 2] * lx + R[1, 2] * ly + R[2, 2] * lz) * geo.inv_inertia[b, 2]
     return (R[0, 0] * bx + R[0, 1] * by + R[0, 2] * bz,
             R[1, 0] * bx + R[1, 1] * by + R[1, 2] * bz,
             R[2, 0] * bx + R[2, 1] * by + R[2, 2] * bz)
@@ -90,292 +114,313 @@ def euler_angular_acceleration(geo, st, b):
     st.angacc[b, 2] = R[2, 0] * d1 + R[2, 1] * d2 + R[2, 2] * d3
 
 
-@njit(cache=True)
-def _key_less(cb_a, a, cb_b, b):
-    if cb_a.body_i[a] != cb_b.body_i[b]:
-        return cb_a.body_i[a] < cb_b.body_i[b]
-    if cb_a.body_j[a] != cb_b.body_j[b]:
-        return cb_a.body_j[a] < cb_b.body_j[b]
-    return cb_a.key[a] < cb_b.key[b]
+# Note: inside numba prange loops, writes through a namedtuple's array attribute
+# (st.vel[b] = ...) are lost (numba 0.60-0.68); the loop bodies are therefore
+# separate functions that receive the tuples.
+
+@njit(cache=True, parallel=True)
+def drift(geo, st, dt):
+    """Steps 1-3, then the world geometry and the mean angular velocity of the step."""
+    for b in prange(geo.nfree):
+        _drift_body(geo, st, b, dt)
 
 
 @njit(cache=True)
-def _key_equal(cb_a, a, cb_b, b):
-    return (cb_a.body_i[a] == cb_b.body_i[b] and cb_a.body_j[a] == cb_b.body_j[b]
-            and cb_a.key[a] == cb_b.key[b])
+def _drift_body(geo, st, b, dt):
+    for k in range(3):
+        st.vel[b, k] += 0.5 * dt * st.acc[b, k]
+        st.pos[b, k] += dt * st.vel[b, k]
+    q0, q1, q2, q3 = advanced_quat(st.quat[b], st.angvel[b], st.angacc[b], dt)
+    st.quat[b, 0] = q0
+    st.quat[b, 1] = q1
+    st.quat[b, 2] = q2
+    st.quat[b, 3] = q3
+    for k in range(3):
+        st.angmom[b, k] += 0.5 * dt * st.torque[b, k]
+    _body_geometry(geo, st, b)
+    wx, wy, wz = angular_velocity_from_momentum(geo, st, b, st.angmom[b, 0], st.angmom[b, 1],
+                                                st.angmom[b, 2])
+    st.angvel_half[b, 0] = wx
+    st.angvel_half[b, 1] = wy
+    st.angvel_half[b, 2] = wz
 
 
 @njit(cache=True)
-def _release(geo, law, prev, p, energy):
-    """A contact that opened: its remaining elastic energy counts as dissipated."""
-    i = prev.body_i[p]
-    j = prev.body_j[p]
+def _open_group(c, g, law, geo):
+    """The group's contact opened: its remaining elastic energy counts as dissipated."""
+    if c.kind[g] != KIND_NONE:
+        mi = geo.material[c.body_i[g]]
+        mj = geo.material[c.body_j[g]]
+        c.diss_normal[g] += normal_elastic_energy(c.overlap[g], law.kn[mi, mj], law.en2[mi, mj])
+        kt = law.kt[mi, mj]
+        if kt > 0.0:
+            c.diss_friction[g] += (c.ft[g, 0] ** 2 + c.ft[g, 1] ** 2 + c.ft[g, 2] ** 2) / (2.0 * kt)
+    c.kind[g] = KIND_NONE
+    c.fn[g] = 0.0
+    c.overlap[g] = 0.0
+    for k in range(3):
+        c.ft[g, k] = 0.0
+        c.force[g, k] = 0.0
+
+
+@njit(cache=True)
+def edge_group_contact(c, g, geo, wv):
+    """Edge-edge group g now: (kind, overlap, point, normal), kind 0 when apart."""
+    ri = geo.radius[c.body_i[g]]
+    rj = geo.radius[c.body_j[g]]
+    rsum = ri + rj
+    ok, dist, ax, ay, az, bx, by, bz = edge_edge_contact(c.vertex[g], c.other[g], geo, wv)
+    if not ok or dist >= rsum:
+        return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    nx, ny, nz = (ax - bx) / dist, (ay - by) / dist, (az - bz) / dist
+    return (KIND_EDGE_EDGE, rsum - dist,
+            0.5 * ((ax - ri * nx) + (bx + rj * nx)), 0.5 * ((ay - ri * ny) + (by + rj * ny)),
+            0.5 * ((az - ri * nz) + (bz + rj * nz)), nx, ny, nz)
+
+
+@njit(cache=True)
+def _mutually_closest(v, w, i, geo, wv, wn):
+    """True when vertex v of body i is the closest feature of i to the vertex w."""
+    back = closest_feature(wv[w, 0], wv[w, 1], wv[w, 2], i, geo, wv, wn)
+    return back[0] == FEATURE_VERTEX and back[1] == v
+
+
+@njit(cache=True)
+def vertex_group_contact(c, feats, g, geo, wv, wn):
+    """Vertex group g now: (kind, overlap, point, normal), kind 0 when apart."""
+    i = c.body_i[g]
+    j = c.body_j[g]
+    ri = geo.radius[i]
+    rj = geo.radius[j]
+    rsum = ri + rj
+    side = c.side[g]
+    v = c.vertex[g]
+    px, py, pz = wv[v, 0], wv[v, 1], wv[v, 2]
+    other = j if side == SIDE_VERTEX_OF_I else i
+    ftype, feat, dist, cx, cy, cz, nx, ny, nz = closest_listed_feature(
+        px, py, pz, other, feats.ftype, feats.findex, c.feat_start[g], c.feat_stop[g], geo, wv, wn)
+    if ftype == FEATURE_NONE or dist >= rsum:
+        return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    if ftype == FEATURE_VERTEX:
+        # vertex-vertex is counted once (from the vertex of i), and only between
+        # vertices that are each other's closest feature
+        if side != SIDE_VERTEX_OF_I or not _mutually_closest(v, feat, i, geo, wv, wn):
+            return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    kind = vertex_kind(ftype)
+    if side == SIDE_VERTEX_OF_I:
+        # n from j's core to the vertex of i
+        return (kind, rsum - dist, 0.5 * ((px - ri * nx) + (cx + rj * nx)),
+                0.5 * ((py - ri * ny) + (cy + rj * ny)), 0.5 * ((pz - ri * nz) + (cz + rj * nz)),
+                nx, ny, nz)
+    # vertex of j: n points from i's core to it; the contact normal (j -> i) is -n
+    return (kind, rsum - dist, 0.5 * ((cx + ri * nx) + (px - rj * nx)),
+            0.5 * ((cy + ri * ny) + (py - rj * ny)), 0.5 * ((cz + ri * nz) + (pz - rj * nz)),
+            -nx, -ny, -nz)
+
+
+@njit(cache=True, parallel=True)
+def evaluate_contacts(geo, law, st, c, feats, dt):
+    """Contact geometry and forces of every group (Eqs. 1-4), history updated in place."""
+    for g in prange(c.body_i.shape[0]):
+        _evaluate_group(geo, law, st, c, feats, dt, g)
+
+
+@njit(cache=True)
+def _evaluate_group(geo, law, st, c, feats, dt, g):
+    if c.side[g] == SIDE_EDGE_EDGE:
+        kind, h, px, py, pz, nx, ny, nz = edge_group_contact(c, g, geo, st.world_vertices)
+    else:
+        kind, h, px, py, pz, nx, ny, nz = vertex_group_contact(c, feats, g, geo, st.world_vertices,
+                                                               st.world_normals)
+    if kind == KIND_NONE:
+        if c.kind[g] != KIND_NONE or c.fn[g] != 0.0:
+            _open_group(c, g, law, geo)
+        return
+    i = c.body_i[g]
+    j = c.body_j[g]
     mi = geo.material[i]
     mj = geo.material[j]
-    support = j >= geo.nfree
-    en = normal_elastic_energy(prev.overlap[p], law.kn[mi, mj], law.en2[mi, mj])
-    et = 0.0
+    kn = law.kn[mi, mj]
+    en2 = law.en2[mi, mj]
     kt = law.kt[mi, mj]
-    if kt > 0.0:
-        et = (prev.ft[p, 0] ** 2 + prev.ft[p, 1] ** 2 + prev.ft[p, 2] ** 2) / (2.0 * kt)
-    if support:
-        energy[E_DISS_NORMAL_BS] += en
-        energy[E_DISS_FRICTION_BS] += et
-    else:
-        energy[E_DISS_NORMAL_BB] += en
-        energy[E_DISS_FRICTION_BB] += et
-
-
-@njit(cache=True)
-def contact_forces(geo, law, st, cur, n_cur, prev, n_prev, dt, energy):
-    """Forces of the contacts cur[0:n_cur] with the history of prev[0:n_prev].
-
-    Both lists are sorted by (i, j, key): history is matched by a merge.  Forces
-    and torques are summed serially in contact order (deterministic)."""
-    nbody = geo.radius.shape[0]
-    for b in range(nbody):
-        st.force[b, 0] = 0.0
-        st.force[b, 1] = 0.0
-        st.force[b, 2] = 0.0
-        st.torque[b, 0] = 0.0
-        st.torque[b, 1] = 0.0
-        st.torque[b, 2] = 0.0
-    p = 0
-    for c in range(n_cur):
-        while p < n_prev and _key_less(prev, p, cur, c):
-            _release(geo, law, prev, p, energy)
-            p += 1
-        fn_old = 0.0
-        h_old = 0.0
-        tx = ty = tz = 0.0
-        if p < n_prev and _key_equal(prev, p, cur, c):
-            fn_old = prev.fn[p]
-            h_old = prev.overlap[p]
-            tx, ty, tz = prev.ft[p, 0], prev.ft[p, 1], prev.ft[p, 2]
-            p += 1
-        i = cur.body_i[c]
-        j = cur.body_j[c]
-        mi = geo.material[i]
-        mj = geo.material[j]
-        kn = law.kn[mi, mj]
-        en2 = law.en2[mi, mj]
-        kt = law.kt[mi, mj]
-        mu = law.mu[mi, mj]
-        nx, ny, nz = cur.normal[c, 0], cur.normal[c, 1], cur.normal[c, 2]
-        h = cur.overlap[c]
-        fn = normal_force(fn_old, h_old, h, kn, en2)
-        dissipated_normal = (0.5 * (fn_old + fn) * (h - h_old)
-                             - (normal_elastic_energy(h, kn, en2) - normal_elastic_energy(h_old, kn, en2)))
-        # tangential law
-        fx = fy = fz = 0.0
-        dissipated_friction = 0.0
-        if kt > 0.0 and mu > 0.0:
+    mu = law.mu[mi, mj]
+    was_open = c.kind[g] == KIND_NONE
+    fn_old = 0.0 if was_open else c.fn[g]
+    h_old = 0.0 if was_open else c.overlap[g]
+    fn = normal_force(fn_old, h_old, h, kn, en2)
+    c.diss_normal[g] += (0.5 * (fn_old + fn) * (h - h_old)
+                         - (normal_elastic_energy(h, kn, en2) - normal_elastic_energy(h_old, kn, en2)))
+    fx = fy = fz = 0.0
+    if kt > 0.0 and mu > 0.0:
+        tx, ty, tz = c.ft[g, 0], c.ft[g, 1], c.ft[g, 2]
+        old_mag2 = tx * tx + ty * ty + tz * tz
+        if old_mag2 > 0.0:
             # stored force turned into the new tangent plane, magnitude kept
-            old_mag2 = tx * tx + ty * ty + tz * tz
-            if old_mag2 > 0.0:
-                tn = tx * nx + ty * ny + tz * nz
-                tx -= tn * nx
-                ty -= tn * ny
-                tz -= tn * nz
-                new_mag2 = tx * tx + ty * ty + tz * tz
-                if new_mag2 > 0.0:
-                    scale = math.sqrt(old_mag2 / new_mag2)
-                    tx *= scale
-                    ty *= scale
-                    tz *= scale
-            px, py, pz = cur.point[c, 0], cur.point[c, 1], cur.point[c, 2]
-            rix, riy, riz = px - st.pos[i, 0], py - st.pos[i, 1], pz - st.pos[i, 2]
-            rjx, rjy, rjz = px - st.pos[j, 0], py - st.pos[j, 1], pz - st.pos[j, 2]
-            wi = st.angvel_half[i]
-            wj = st.angvel_half[j]
-            vx = (st.vel[i, 0] + wi[1] * riz - wi[2] * riy) - (st.vel[j, 0] + wj[1] * rjz - wj[2] * rjy)
-            vy = (st.vel[i, 1] + wi[2] * rix - wi[0] * riz) - (st.vel[j, 1] + wj[2] * rjx - wj[0] * rjz)
-            vz = (st.vel[i, 2] + wi[0] * riy - wi[1] * rix) - (st.vel[j, 2] + wj[0] * rjy - wj[1] * rjx)
-            vn = vx * nx + vy * ny + vz * nz
-            dx = (vx - vn * nx) * dt
-            dy = (vy - vn * ny) * dt
-            dz = (vz - vn * nz) * dt
-            fx = tx - kt * dx
-            fy = ty - kt * dy
-            fz = tz - kt * dz
-            mag2 = fx * fx + fy * fy + fz * fz
-            cap = mu * fn
-            if mag2 > cap * cap:
-                s = cap / math.sqrt(mag2)
-                fx *= s
-                fy *= s
-                fz *= s
-            work_on_contact = -0.5 * ((tx + fx) * dx + (ty + fy) * dy + (tz + fz) * dz)
-            dissipated_friction = work_on_contact - ((fx * fx + fy * fy + fz * fz)
-                                                     - (tx * tx + ty * ty + tz * tz)) / (2.0 * kt)
-        cur.fn[c] = fn
-        cur.ft[c, 0] = fx
-        cur.ft[c, 1] = fy
-        cur.ft[c, 2] = fz
-        if j >= geo.nfree:
-            energy[E_DISS_NORMAL_BS] += dissipated_normal
-            energy[E_DISS_FRICTION_BS] += dissipated_friction
-        else:
-            energy[E_DISS_NORMAL_BB] += dissipated_normal
-            energy[E_DISS_FRICTION_BB] += dissipated_friction
-        Fx = fn * nx + fx
-        Fy = fn * ny + fy
-        Fz = fn * nz + fz
-        px, py, pz = cur.point[c, 0], cur.point[c, 1], cur.point[c, 2]
+            tn = tx * nx + ty * ny + tz * nz
+            tx -= tn * nx
+            ty -= tn * ny
+            tz -= tn * nz
+            new_mag2 = tx * tx + ty * ty + tz * tz
+            if new_mag2 > 0.0:
+                scale = math.sqrt(old_mag2 / new_mag2)
+                tx *= scale
+                ty *= scale
+                tz *= scale
         rix, riy, riz = px - st.pos[i, 0], py - st.pos[i, 1], pz - st.pos[i, 2]
         rjx, rjy, rjz = px - st.pos[j, 0], py - st.pos[j, 1], pz - st.pos[j, 2]
-        st.force[i, 0] += Fx
-        st.force[i, 1] += Fy
-        st.force[i, 2] += Fz
-        st.force[j, 0] -= Fx
-        st.force[j, 1] -= Fy
-        st.force[j, 2] -= Fz
-        st.torque[i, 0] += riy * Fz - riz * Fy
-        st.torque[i, 1] += riz * Fx - rix * Fz
-        st.torque[i, 2] += rix * Fy - riy * Fx
-        st.torque[j, 0] -= rjy * Fz - rjz * Fy
-        st.torque[j, 1] -= rjz * Fx - rjx * Fz
-        st.torque[j, 2] -= rjx * Fy - rjy * Fx
-    while p < n_prev:
-        _release(geo, law, prev, p, energy)
-        p += 1
+        wi = st.angvel_half[i]
+        wj = st.angvel_half[j]
+        vx = (st.vel[i, 0] + wi[1] * riz - wi[2] * riy) - (st.vel[j, 0] + wj[1] * rjz - wj[2] * rjy)
+        vy = (st.vel[i, 1] + wi[2] * rix - wi[0] * riz) - (st.vel[j, 1] + wj[2] * rjx - wj[0] * rjz)
+        vz = (st.vel[i, 2] + wi[0] * riy - wi[1] * rix) - (st.vel[j, 2] + wj[0] * rjy - wj[1] * rjx)
+        vn = vx * nx + vy * ny + vz * nz
+        dx = (vx - vn * nx) * dt
+        dy = (vy - vn * ny) * dt
+        dz = (vz - vn * nz) * dt
+        fx = tx - kt * dx
+        fy = ty - kt * dy
+        fz = tz - kt * dz
+        mag2 = fx * fx + fy * fy + fz * fz
+        cap = mu * fn
+        if mag2 > cap * cap:
+            s = cap / math.sqrt(mag2)
+            fx *= s
+            fy *= s
+            fz *= s
+        work_on_contact = -0.5 * ((tx + fx) * dx + (ty + fy) * dy + (tz + fz) * dz)
+        c.diss_friction[g] += work_on_contact - ((fx * fx + fy * fy + fz * fz) - old_mag2) / (2.0 * kt)
+    c.kind[g] = kind
+    c.fn[g] = fn
+    c.overlap[g] = h
+    c.ft[g, 0] = fx
+    c.ft[g, 1] = fy
+    c.ft[g, 2] = fz
+    c.point[g, 0] = px
+    c.point[g, 1] = py
+    c.point[g, 2] = pz
+    c.normal[g, 0] = nx
+    c.normal[g, 1] = ny
+    c.normal[g, 2] = nz
+    c.force[g, 0] = fn * nx + fx
+    c.force[g, 1] = fn * ny + fy
+    c.force[g, 2] = fn * nz + fz
+
+
+@njit(cache=True, parallel=True)
+def accumulate_forces(geo, st, c, body_start, body_groups):
+    """Force and torque on every free body, summed over its groups in list order."""
+    for b in prange(geo.nfree):
+        _accumulate_body(geo, st, c, body_start, body_groups, b)
 
 
 @njit(cache=True)
-def detect_contacts(geo, st, pairs, n_pairs, cb, scratch):
-    n = 0
-    for k in range(n_pairs):
-        n = narrow_phase_pair(pairs.pair_i[k], pairs.pair_j[k], geo, st.pos, st.world_vertices,
-                              st.world_normals, cb, n, scratch)
-    return n
+def _accumulate_body(geo, st, c, body_start, body_groups, b):
+    fx = fy = fz = 0.0
+    mx = my = mz = 0.0
+    for k in range(body_start[b], body_start[b + 1]):
+        g = body_groups[k]
+        if c.kind[g] == KIND_NONE:
+            continue
+        s = 1.0 if c.body_i[g] == b else -1.0
+        Fx = s * c.force[g, 0]
+        Fy = s * c.force[g, 1]
+        Fz = s * c.force[g, 2]
+        rx = c.point[g, 0] - st.pos[b, 0]
+        ry = c.point[g, 1] - st.pos[b, 1]
+        rz = c.point[g, 2] - st.pos[b, 2]
+        fx += Fx
+        fy += Fy
+        fz += Fz
+        mx += ry * Fz - rz * Fy
+        my += rz * Fx - rx * Fz
+        mz += rx * Fy - ry * Fx
+    st.force[b, 0] = fx
+    st.force[b, 1] = fy
+    st.force[b, 2] = fz
+    st.torque[b, 0] = mx
+    st.torque[b, 1] = my
+    st.torque[b, 2] = mz
+
+
+@njit(cache=True, parallel=True)
+def kick(geo, st, gravity, dt, half, flags):
+    """Step 5 (half=True), or the start-up evaluation (half=False); flags[b] = 1 if not finite."""
+    for b in prange(geo.nfree):
+        _kick_body(geo, st, gravity, dt, half, flags, b)
 
 
 @njit(cache=True)
-def refresh_pairs(geo, st, pairs, n_pairs, skin, force):
-    """Rebuild the Verlet list when a body moved more than skin / 2 (or when forced)."""
-    if force or n_pairs < 0 or pairs_outdated(geo.nfree, st.pos, pairs.ref_pos, skin):
-        return build_pairs(geo, st.pos, st.world_vertices, st.world_normals, skin,
-                           pairs.pair_i, pairs.pair_j, pairs.ref_pos), True
-    return n_pairs, False
+def _kick_body(geo, st, gravity, dt, half, flags, b):
+    im = geo.inv_mass[b]
+    for k in range(3):
+        st.acc[b, k] = st.force[b, k] * im + gravity[k]
+        if half:
+            st.vel[b, k] += 0.5 * dt * st.acc[b, k]
+            st.angmom[b, k] += 0.5 * dt * st.torque[b, k]
+    wx, wy, wz = angular_velocity_from_momentum(geo, st, b, st.angmom[b, 0], st.angmom[b, 1],
+                                                st.angmom[b, 2])
+    st.angvel[b, 0] = wx
+    st.angvel[b, 1] = wy
+    st.angvel[b, 2] = wz
+    euler_angular_acceleration(geo, st, b)
+    ok = True
+    for k in range(3):
+        ok = ok and math.isfinite(st.pos[b, k]) and math.isfinite(st.vel[b, k]) \
+            and math.isfinite(st.angvel[b, k])
+    flags[b] = 0 if ok else 1
+
+
+@njit(cache=True, parallel=True)
+def displacement_since_rebuild(geo, st, ref_pos, ref_quat, dt, out):
+    """Bound, for every free body, on how far any of its points will be from where it
+    was at the last rebuild after the next drift: translation plus the sweep of the
+    core by the rotation (2 R sin(theta / 2))."""
+    for b in prange(geo.nfree):
+        out[b] = _displacement_body(geo, st, ref_pos, ref_quat, dt, b)
 
 
 @njit(cache=True)
-def finish_step_kinematics(geo, st, gravity, dt, half):
-    """Second half of the step (or the start-up evaluation when half is False)."""
-    for b in range(geo.nfree):
-        im = geo.inv_mass[b]
-        for k in range(3):
-            st.acc[b, k] = st.force[b, k] * im + gravity[k]
-            if half:
-                st.vel[b, k] += 0.5 * dt * st.acc[b, k]
-                st.angmom[b, k] += 0.5 * dt * st.torque[b, k]
-        wx, wy, wz = angular_velocity_from_momentum(geo, st, b, st.angmom[b, 0], st.angmom[b, 1],
-                                                    st.angmom[b, 2])
-        st.angvel[b, 0] = wx
-        st.angvel[b, 1] = wy
-        st.angvel[b, 2] = wz
-        euler_angular_acceleration(geo, st, b)
+def _displacement_body(geo, st, ref_pos, ref_quat, dt, b):
+    d2 = 0.0
+    for k in range(3):
+        nxt = st.pos[b, k] + dt * (st.vel[b, k] + 0.5 * dt * st.acc[b, k])
+        d2 += (nxt - ref_pos[b, k]) ** 2
+    q0, q1, q2, q3 = advanced_quat(st.quat[b], st.angvel[b], st.angacc[b], dt)
+    dot = abs(q0 * ref_quat[b, 0] + q1 * ref_quat[b, 1] + q2 * ref_quat[b, 2] + q3 * ref_quat[b, 3])
+    sin_half = math.sqrt(max(0.0, 1.0 - min(1.0, dot) ** 2))
+    return math.sqrt(d2) + 2.0 * geo.core_radius[b] * sin_half
 
 
 @njit(cache=True)
-def all_finite(geo, st):
-    for b in range(geo.nfree):
-        for k in range(3):
-            if not (math.isfinite(st.pos[b, k]) and math.isfinite(st.vel[b, k])
-                    and math.isfinite(st.angvel[b, k])):
-                return False
-    return True
+def advance(geo, law, st, c, feats, body_start, body_groups, ref_pos, ref_quat, gravity, dt, skin,
+            n_steps, counts, flags, moved):
+    """Run up to n_steps steps; counts[0] is the step counter.
 
-
-@njit(cache=True)
-def advance(geo, law, st, pairs, cbs, counts, gravity, dt, skin, n_steps, energy, scratch):
-    """Run up to n_steps steps.  counts = [n_contacts, n_pairs, current buffer, steps, rebuilds].
-
-    Returns (status, steps_done).  Stops early, at a step boundary, when a
-    buffer is more than half full (the caller grows it and calls again) or when
-    a value is not finite."""
+    Returns (status, steps_done): STATUS_REBUILD after a step when the next
+    drift would take some body more than skin / 2 from where it was at the last
+    rebuild (the caller rebuilds the lists and calls again); STATUS_NONFINITE
+    when a value is not finite."""
+    nfree = geo.nfree
+    limit = 0.5 * skin
     for s in range(n_steps):
-        n_contacts = counts[0]
-        n_pairs = counts[1]
-        cur_index = counts[2]
-        prev = cbs[cur_index]
-        cur = cbs[1 - cur_index]
-        if 2 * n_contacts > cur.body_i.shape[0]:
-            return STATUS_GROW_CONTACTS, s
-        if 2 * n_pairs > pairs.pair_i.shape[0]:
-            return STATUS_GROW_PAIRS, s
-        # 1-3: drift
-        for b in range(geo.nfree):
-            for k in range(3):
-                st.vel[b, k] += 0.5 * dt * st.acc[b, k]
-                st.pos[b, k] += dt * st.vel[b, k]
-            q = st.quat[b]
-            w = st.angvel[b]
-            wd = st.angacc[b]
-            # q' = w * q / 2 ; q'' = w' * q / 2 + w * (w * q) / 4
-            a0, a1, a2, a3 = quat_multiply(0.0, w[0], w[1], w[2], q[0], q[1], q[2], q[3])
-            c0, c1, c2, c3 = quat_multiply(0.0, w[0], w[1], w[2], a0, a1, a2, a3)
-            d0, d1, d2, d3 = quat_multiply(0.0, wd[0], wd[1], wd[2], q[0], q[1], q[2], q[3])
-            h1 = 0.5 * dt
-            h2 = 0.5 * dt * dt
-            n0 = q[0] + h1 * a0 + h2 * (0.5 * d0 + 0.25 * c0)
-            n1 = q[1] + h1 * a1 + h2 * (0.5 * d1 + 0.25 * c1)
-            n2 = q[2] + h1 * a2 + h2 * (0.5 * d2 + 0.25 * c2)
-            n3 = q[3] + h1 * a3 + h2 * (0.5 * d3 + 0.25 * c3)
-            inv = 1.0 / math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
-            q[0] = n0 * inv
-            q[1] = n1 * inv
-            q[2] = n2 * inv
-            q[3] = n3 * inv
-            for k in range(3):
-                st.angmom[b, k] += 0.5 * dt * st.torque[b, k]
-        update_world_geometry(geo, st, 0, geo.nfree)
-        for b in range(geo.nfree):
-            wx, wy, wz = angular_velocity_from_momentum(geo, st, b, st.angmom[b, 0], st.angmom[b, 1],
-                                                        st.angmom[b, 2])
-            st.angvel_half[b, 0] = wx
-            st.angvel_half[b, 1] = wy
-            st.angvel_half[b, 2] = wz
-        # 4: contacts and forces
-        n_pairs, rebuilt = refresh_pairs(geo, st, pairs, n_pairs, skin, False)
-        if rebuilt:
-            counts[4] += 1
-        counts[1] = n_pairs
-        if n_pairs > pairs.pair_i.shape[0]:
-            return STATUS_GROW_PAIRS, s  # cannot happen with the half-full rule, kept as a guard
-        n_new = detect_contacts(geo, st, pairs, n_pairs, cur, scratch)
-        if n_new > cur.body_i.shape[0]:
-            return STATUS_GROW_CONTACTS, s
-        contact_forces(geo, law, st, cur, n_new, prev, n_contacts, dt, energy)
-        counts[0] = n_new
-        counts[2] = 1 - cur_index
-        # 5: kick
-        finish_step_kinematics(geo, st, gravity, dt, True)
-        counts[3] += 1
-        if not all_finite(geo, st):
-            return STATUS_NONFINITE, s + 1
+        drift(geo, st, dt)
+        evaluate_contacts(geo, law, st, c, feats, dt)
+        accumulate_forces(geo, st, c, body_start, body_groups)
+        kick(geo, st, gravity, dt, True, flags)
+        counts[0] += 1
+        for b in range(nfree):
+            if flags[b] != 0:
+                return STATUS_NONFINITE, s + 1
+        displacement_since_rebuild(geo, st, ref_pos, ref_quat, dt, moved)
+        for b in range(nfree):
+            if moved[b] > limit:
+                return STATUS_REBUILD, s + 1
     return STATUS_OK, n_steps
 
 
 @njit(cache=True)
-def initialise(geo, law, st, pairs, cbs, counts, gravity, skin, energy, scratch):
-    """Forces, accelerations and contacts at t = 0 (contacts start with no history)."""
-    update_world_geometry(geo, st, 0, geo.radius.shape[0])
-    for b in range(geo.nfree):
-        st.angvel_half[b, 0] = st.angvel[b, 0]
-        st.angvel_half[b, 1] = st.angvel[b, 1]
-        st.angvel_half[b, 2] = st.angvel[b, 2]
-    n_pairs, _ = refresh_pairs(geo, st, pairs, -1, skin, True)
-    counts[1] = n_pairs
-    if n_pairs > pairs.pair_i.shape[0]:
-        return STATUS_GROW_PAIRS
-    cur = cbs[1 - counts[2]]
-    prev = cbs[counts[2]]
-    n_new = detect_contacts(geo, st, pairs, n_pairs, cur, scratch)
-    if n_new > cur.body_i.shape[0]:
-        return STATUS_GROW_CONTACTS
-    contact_forces(geo, law, st, cur, n_new, prev, 0, 0.0, energy)
-    counts[0] = n_new
-    counts[2] = 1 - counts[2]
-    finish_step_kinematics(geo, st, gravity, 0.0, False)
-    return STATUS_OK
+def initial_forces(geo, law, st, c, feats, body_start, body_groups, gravity, flags):
+    """Contacts, forces and accelerations at t = 0 (contacts start with no history)."""
+    evaluate_contacts(geo, law, st, c, feats, 0.0)
+    accumulate_forces(geo, st, c, body_start, body_groups)
+    kick(geo, st, gravity, 0.0, False, flags)

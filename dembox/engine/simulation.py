@@ -1,41 +1,38 @@
 """The engine seen from Python: owns the arrays, drives the kernels, measures.
 
-No physics here beyond bookkeeping: the kernels in loop.py do the steps.
+No physics here beyond bookkeeping: the kernels in loop.py and neighbors.py
+do the work.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from ..model import CONTACT_FIELDS, STATE_FIELDS, ContactBuffer, Model, Pairs, State
-from . import loop
+from ..model import CONTACT_FIELDS, STATE_FIELDS, Contacts, Features, Model, State
+from . import loop, neighbors
 from .detection import KIND_NAMES
 
-MIN_CONTACT_CAPACITY = 256
-MIN_PAIR_CAPACITY = 256
+_INT_FIELDS = {"body_i", "body_j", "key", "side", "vertex", "other", "feat_start", "feat_stop", "kind"}
+_VEC_FIELDS = {"ft", "point", "normal", "force"}
 
 
 class EngineError(RuntimeError):
     """The run cannot go on (non-finite values, energy growth)."""
 
 
-def _contact_buffer(capacity: int) -> ContactBuffer:
-    return ContactBuffer(
-        body_i=np.zeros(capacity, np.int64), body_j=np.zeros(capacity, np.int64),
-        key=np.zeros(capacity, np.int64), kind=np.zeros(capacity, np.int64),
-        feature_i=np.zeros(capacity, np.int64), feature_j=np.zeros(capacity, np.int64),
-        point=np.zeros((capacity, 3)), normal=np.zeros((capacity, 3)), overlap=np.zeros(capacity),
-        fn=np.zeros(capacity), ft=np.zeros((capacity, 3)))
-
-
-def _grow_contacts(cb: ContactBuffer, n: int, capacity: int) -> ContactBuffer:
-    new = _contact_buffer(capacity)
+def empty_contacts(n: int) -> Contacts:
+    fields = {}
     for name in CONTACT_FIELDS:
-        getattr(new, name)[:n] = getattr(cb, name)[:n]
-    return new
+        if name in _INT_FIELDS:
+            fields[name] = np.zeros(n, np.int64)
+        elif name in _VEC_FIELDS:
+            fields[name] = np.zeros((n, 3))
+        else:
+            fields[name] = np.zeros(n)
+    return Contacts(**fields)
 
 
 class Simulation:
-    """State of one run: bodies, contacts with their history, Verlet list, energy accumulators."""
+    """State of one run: bodies, contact groups with their history, Verlet lists, energy."""
 
     def __init__(self, model: Model):
         self.model = model
@@ -50,16 +47,17 @@ class Simulation:
             acc=np.zeros((nb, 3)), angacc=np.zeros((nb, 3)), force=np.zeros((nb, 3)),
             torque=np.zeros((nb, 3)), rot=np.zeros((nb, 3, 3)), world_vertices=np.zeros((nv, 3)),
             world_normals=np.zeros((nf, 3)))
-        cap = max(MIN_CONTACT_CAPACITY, 32 * model.nfree)
-        self.buffers = (_contact_buffer(cap), _contact_buffer(cap))
-        pcap = max(MIN_PAIR_CAPACITY, 8 * model.nfree)
-        self.pairs = Pairs(pair_i=np.zeros(pcap, np.int64), pair_j=np.zeros(pcap, np.int64),
-                           ref_pos=np.zeros((nb, 3)))
-        # counts = [n_contacts, n_pairs, index of the buffer holding the current contacts, step, rebuilds]
-        self.counts = np.zeros(5, np.int64)
+        self.contacts_ = empty_contacts(0)
+        self.features = Features(ftype=np.zeros(0, np.int64), findex=np.zeros(0, np.int64))
+        self.body_start = np.zeros(nb + 1, np.int64)
+        self.body_groups = np.zeros(0, np.int64)
+        self.ref_pos = np.zeros((nb, 3))
+        self.ref_quat = np.zeros((nb, 4))
+        # counts = [step, rebuilds]
+        self.counts = np.zeros(2, np.int64)
         self.energy_acc = np.zeros(loop.N_ENERGY_ACC)
-        max_edges = int(np.max(np.diff(geo.edge_start))) if nb else 0
-        self.scratch = np.zeros(2 * max(max_edges, 1), np.int64)
+        self.flags = np.zeros(max(model.nfree, 1), np.int64)
+        self.moved = np.zeros(max(model.nfree, 1))
         self.dt = model.time_step.dt
         self.skin = model.skin
         self.initial_energy = None
@@ -67,11 +65,37 @@ class Simulation:
     # ------------------------------------------------------------------ running
     @property
     def step(self) -> int:
-        return int(self.counts[3])
+        return int(self.counts[0])
+
+    @property
+    def rebuilds(self) -> int:
+        return int(self.counts[1])
 
     @property
     def time(self) -> float:
         return self.step * self.dt
+
+    def rebuild(self) -> None:
+        """New Verlet lists at the current positions; history carried over by identity."""
+        geo = self.model.geometry
+        st = self.state
+        pair_i, pair_j = neighbors.body_pairs(geo, st.pos, st.world_vertices, st.world_normals, self.skin)
+        (g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type,
+         f_index) = neighbors.build_groups(geo, st.pos, st.world_vertices, st.world_normals, self.skin,
+                                           pair_i, pair_j)
+        new = empty_contacts(g_i.shape[0])
+        for name, arr in (("body_i", g_i), ("body_j", g_j), ("key", g_key), ("side", g_side),
+                          ("vertex", g_vertex), ("other", g_other), ("feat_start", g_fs),
+                          ("feat_stop", g_fe)):
+            getattr(new, name)[:] = arr
+        old = self.contacts_
+        neighbors.transfer_history(old, old.body_i.shape[0], new, self.model.law, geo, self.energy_acc)
+        self.contacts_ = new
+        self.features = Features(ftype=f_type, findex=f_index)
+        self.body_start, self.body_groups = neighbors.body_group_lists(self.model.nbody, g_i, g_j)
+        self.ref_pos[...] = st.pos
+        self.ref_quat[...] = st.quat
+        self.counts[1] += 1
 
     def initialise(self) -> None:
         geo = self.model.geometry
@@ -80,55 +104,53 @@ class Simulation:
         for b in range(self.model.nfree):  # L = R I* R^T w
             R = quat_to_matrix(st.quat[b])
             st.angmom[b] = R @ (geo.inertia[b] * (R.T @ st.angvel[b]))
-        while True:
-            status = loop.initialise(geo, self.model.law, st, self.pairs, self.buffers, self.counts,
-                                     self.model.gravity, self.skin, self.energy_acc, self.scratch)
-            if status == loop.STATUS_OK:
-                break
-            self._grow(status, after_overflow=True)
+        loop.update_world_geometry(geo, st, 0, self.model.nbody)
+        st.angvel_half[...] = st.angvel
+        self.rebuild()
+        loop.initial_forces(geo, self.model.law, st, self.contacts_, self.features, self.body_start,
+                            self.body_groups, self.model.gravity, self.flags)
+        self._check_flags()
         self.initial_energy = self.energies()
 
-    def _grow(self, status: int, after_overflow: bool = False) -> None:
-        if status == loop.STATUS_GROW_CONTACTS:
-            n = int(self.counts[0]) if not after_overflow else 0
-            cap = 2 * self.buffers[0].body_i.shape[0]
-            self.buffers = tuple(_grow_contacts(b, n, cap) for b in self.buffers)
-        elif status == loop.STATUS_GROW_PAIRS:
-            n = int(self.counts[1])
-            cap = 2 * self.pairs.pair_i.shape[0]
-            pi = np.zeros(cap, np.int64)
-            pj = np.zeros(cap, np.int64)
-            if not after_overflow:
-                pi[:n] = self.pairs.pair_i[:n]
-                pj[:n] = self.pairs.pair_j[:n]
-            else:
-                self.counts[1] = -1
-            self.pairs = Pairs(pair_i=pi, pair_j=pj, ref_pos=self.pairs.ref_pos)
-        else:
-            raise AssertionError(status)
+    def _check_flags(self) -> None:
+        if np.any(self.flags[: self.model.nfree]):
+            raise EngineError(
+                f"non-finite position or velocity at step {self.step} (t = {self.time:.6g} s): "
+                "the time step is too large for the stiffness, or bodies overlap deeply")
 
     def advance(self, n_steps: int) -> None:
-        """Advance exactly n_steps steps (growing buffers as needed)."""
+        """Advance exactly n_steps steps (rebuilding the Verlet lists when needed)."""
         remaining = int(n_steps)
+        m = self.model
         while remaining > 0:
-            status, done = loop.advance(self.model.geometry, self.model.law, self.state, self.pairs,
-                                        self.buffers, self.counts, self.model.gravity, self.dt,
-                                        self.skin, remaining, self.energy_acc, self.scratch)
+            status, done = loop.advance(m.geometry, m.law, self.state, self.contacts_, self.features,
+                                        self.body_start, self.body_groups, self.ref_pos, self.ref_quat,
+                                        m.gravity, self.dt, self.skin, remaining, self.counts,
+                                        self.flags, self.moved)
             remaining -= done
-            if status == loop.STATUS_OK:
-                continue
             if status == loop.STATUS_NONFINITE:
-                raise EngineError(
-                    f"non-finite position or velocity at step {self.step} (t = {self.time:.6g} s): "
-                    "the time step is too large for the stiffness, or bodies overlap deeply")
-            self._grow(status)
+                self._check_flags()
+            elif status == loop.STATUS_REBUILD:
+                self.rebuild()
+                loop.displacement_since_rebuild(m.geometry, self.state, self.ref_pos, self.ref_quat,
+                                                self.dt, self.moved)
+                if np.any(self.moved[: m.nfree] > 0.5 * self.skin):
+                    b = int(np.argmax(self.moved[: m.nfree]))
+                    raise EngineError(
+                        f"body {b} moves {self.moved[b]:.3g} m in one step (t = {self.time:.6g} s), more "
+                        f"than half the Verlet skin ({self.skin:.3g} m): contacts could be missed; "
+                        "lower dt or raise simulation.skin")
 
     # ------------------------------------------------------------------ measuring
     def contacts(self) -> dict:
-        """The current contacts (copies), sorted by (i, j, key)."""
-        n = int(self.counts[0])
-        cb = self.buffers[int(self.counts[2])]
-        return {name: getattr(cb, name)[:n].copy() for name in CONTACT_FIELDS}
+        """The contacts now touching (copies), sorted by (i, j, key)."""
+        c = self.contacts_
+        touching = c.kind != 0
+        return {name: getattr(c, name)[touching].copy() for name in CONTACT_FIELDS}
+
+    @property
+    def n_contacts(self) -> int:
+        return int(np.count_nonzero(self.contacts_.kind))
 
     def energies(self) -> dict:
         """Energy terms (J) at the current step; definitions in docs/physics.md."""
@@ -143,25 +165,28 @@ class Simulation:
         e["kinetic_rotational"] = float(0.5 * np.sum(np.einsum("ij,ij->i", st.angvel[:nfree],
                                                                st.angmom[:nfree])))
         e["potential"] = float(-np.sum(mass * (st.pos[:nfree] @ m.gravity)))
-        c = self.contacts()
-        mi = geo.material[c["body_i"]]
-        mj = geo.material[c["body_j"]]
+        c = self.contacts_
+        mi = geo.material[c.body_i]
+        mj = geo.material[c.body_j]
+        touching = c.kind != 0
         kn = m.law.kn[mi, mj]
         en2 = m.law.en2[mi, mj]
         kt = m.law.kt[mi, mj]
-        en = 0.5 * en2 * kn * c["overlap"] ** 2
-        with np.errstate(divide="ignore", invalid="ignore"):
-            et = np.where(kt > 0, np.einsum("ij,ij->i", c["ft"], c["ft"]) / (2.0 * np.where(kt > 0, kt, 1.0)), 0.0)
-        support = c["body_j"] >= nfree
+        en = np.where(touching, 0.5 * en2 * kn * c.overlap ** 2, 0.0)
+        safe_kt = np.where(kt > 0, kt, 1.0)
+        et = np.where(touching & (kt > 0), np.einsum("ij,ij->i", c.ft, c.ft) / (2.0 * safe_kt), 0.0)
+        support = c.body_j >= nfree
         e["elastic_normal_body_body"] = float(np.sum(en[~support]))
         e["elastic_normal_body_support"] = float(np.sum(en[support]))
         e["elastic_tangential_body_body"] = float(np.sum(et[~support]))
         e["elastic_tangential_body_support"] = float(np.sum(et[support]))
         acc = self.energy_acc
-        e["dissipated_normal_body_body"] = float(acc[loop.E_DISS_NORMAL_BB])
-        e["dissipated_normal_body_support"] = float(acc[loop.E_DISS_NORMAL_BS])
-        e["dissipated_friction_body_body"] = float(acc[loop.E_DISS_FRICTION_BB])
-        e["dissipated_friction_body_support"] = float(acc[loop.E_DISS_FRICTION_BS])
+        e["dissipated_normal_body_body"] = float(acc[loop.E_DISS_NORMAL_BB] + np.sum(c.diss_normal[~support]))
+        e["dissipated_normal_body_support"] = float(acc[loop.E_DISS_NORMAL_BS] + np.sum(c.diss_normal[support]))
+        e["dissipated_friction_body_body"] = float(acc[loop.E_DISS_FRICTION_BB]
+                                                   + np.sum(c.diss_friction[~support]))
+        e["dissipated_friction_body_support"] = float(acc[loop.E_DISS_FRICTION_BS]
+                                                      + np.sum(c.diss_friction[support]))
         e["kinetic"] = e["kinetic_translational"] + e["kinetic_rotational"]
         e["elastic"] = sum(e[k] for k in e if k.startswith("elastic_"))
         e["dissipated"] = sum(e[k] for k in e if k.startswith("dissipated_"))
@@ -169,12 +194,13 @@ class Simulation:
         return e
 
     def contact_counts(self) -> dict:
-        c = self.contacts()
-        support = c["body_j"] >= self.model.nfree
-        out = {"body_body": int(np.sum(~support)), "body_support": int(np.sum(support))}
+        c = self.contacts_
+        touching = c.kind != 0
+        support = c.body_j >= self.model.nfree
+        out = {"body_body": int(np.sum(touching & ~support)), "body_support": int(np.sum(touching & support))}
         for kind, name in KIND_NAMES.items():
-            out[name.replace("-", "_")] = int(np.sum(c["kind"] == kind))
-        out["max_overlap"] = float(np.max(c["overlap"])) if c["overlap"].size else 0.0
+            out[name.replace("-", "_")] = int(np.sum(c.kind == kind))
+        out["max_overlap"] = float(np.max(c.overlap[touching])) if np.any(touching) else 0.0
         return out
 
     def check_energy(self, tolerance: float = 0.05) -> None:
@@ -197,23 +223,23 @@ class Simulation:
         if mech - mech0 > tolerance * scale:
             raise EngineError(
                 f"the mechanical energy grew by {mech - mech0:.4g} J by t = {self.time:.6g} s, "
-                f"more than {tolerance:.0%} of the {scale:.4g} J the bodies could have gained: the run is unstable; "
-                "lower dt (or use dt = \"auto\") or the stiffness")
+                f"more than {tolerance:.0%} of the {scale:.4g} J the bodies could have gained: "
+                "the run is unstable; lower dt (or use dt = \"auto\") or the stiffness")
 
     # ------------------------------------------------------------------ checkpoints
     def checkpoint(self) -> dict:
         st = self.state
         out = {name: getattr(st, name).copy() for name in STATE_FIELDS}
-        for name, arr in self.contacts().items():
-            out["contact_" + name] = arr
-        n_pairs = int(self.counts[1])
-        out["pair_i"] = self.pairs.pair_i[:n_pairs].copy()
-        out["pair_j"] = self.pairs.pair_j[:n_pairs].copy()
-        out["pair_ref_pos"] = self.pairs.ref_pos.copy()
+        for name in CONTACT_FIELDS:
+            out["contact_" + name] = getattr(self.contacts_, name).copy()
+        out["feature_type"] = self.features.ftype.copy()
+        out["feature_index"] = self.features.findex.copy()
+        out["ref_pos"] = self.ref_pos.copy()
+        out["ref_quat"] = self.ref_quat.copy()
         out["counts"] = self.counts.copy()
         out["energy_acc"] = self.energy_acc.copy()
         out["initial_energy"] = np.array([self.initial_energy[k] for k in sorted(self.initial_energy)])
-        out["step"] = int(self.counts[3])
+        out["step"] = int(self.counts[0])
         out["time"] = float(self.time)
         out["dt"] = float(self.dt)
         return out
@@ -222,27 +248,16 @@ class Simulation:
         st = self.state
         for name in STATE_FIELDS:
             getattr(st, name)[...] = ckpt[name]
-        n = int(np.asarray(ckpt["contact_body_i"]).shape[0])
-        cap = self.buffers[0].body_i.shape[0]
-        while cap < 2 * n + 1:
-            cap *= 2
-        self.buffers = (_contact_buffer(cap), _contact_buffer(cap))
+        self.contacts_ = Contacts(**{name: np.array(ckpt["contact_" + name]) for name in CONTACT_FIELDS})
+        self.features = Features(ftype=np.array(ckpt["feature_type"], np.int64),
+                                 findex=np.array(ckpt["feature_index"], np.int64))
+        self.body_start, self.body_groups = neighbors.body_group_lists(
+            self.model.nbody, self.contacts_.body_i, self.contacts_.body_j)
+        self.ref_pos[...] = ckpt["ref_pos"]
+        self.ref_quat[...] = ckpt["ref_quat"]
         self.counts[...] = ckpt["counts"]
-        cur = self.buffers[int(self.counts[2])]
-        for name in CONTACT_FIELDS:
-            getattr(cur, name)[:n] = ckpt["contact_" + name]
-        n_pairs = int(np.asarray(ckpt["pair_i"]).shape[0])
-        pcap = self.pairs.pair_i.shape[0]
-        while pcap < 2 * n_pairs + 1:
-            pcap *= 2
-        self.pairs = Pairs(pair_i=np.zeros(pcap, np.int64), pair_j=np.zeros(pcap, np.int64),
-                           ref_pos=np.asarray(ckpt["pair_ref_pos"], float).copy())
-        self.pairs.pair_i[:n_pairs] = ckpt["pair_i"]
-        self.pairs.pair_j[:n_pairs] = ckpt["pair_j"]
         self.energy_acc[...] = ckpt["energy_acc"]
         keys = sorted(self.energies())
         self.initial_energy = dict(zip(keys, (float(x) for x in ckpt["initial_energy"])))
         # rotation matrices and world geometry follow from the restored poses
         loop.update_world_geometry(self.model.geometry, st, 0, self.model.nbody)
-        for b in range(self.model.nfree):
-            st.angvel_half[b] = st.angvel[b]

@@ -1,0 +1,139 @@
+#!/usr/bin/env python
+"""Brick flow on the 45-degree slope: cost per body-step of the engine.
+
+    python scripts/bench.py --bricks 500 2000 8000 --threads 1 2 --repeat 3
+
+For each brick count: the paper's bricks (31 x 15 x 8 mm, Table 1 parameters)
+start on a loose lattice with random orientations above the inclined plate
+and flow down onto the horizontal plate.  After a warm-up (`--warmup` s of
+simulated time, the first compilation excluded) the engine advances
+`--window` s; we print the median over `--repeat` windows of: microseconds per
+body-step, body-steps per second, contacts per body, the share of wall time
+spent rebuilding the Verlet lists, rebuilds per 1000 steps, and the peak
+resident memory of the process.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import resource
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import tomli_w
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from dembox.scenario import parse_scenario  # noqa: E402
+
+BRICK = (0.031, 0.015, 0.008)
+
+
+def slope_scenario(n: int, seed: int = 1, dt: float | str = "auto") -> dict:
+    """n bricks on a lattice above a 45° plate joined to a horizontal plate at x = 0."""
+    rng = np.random.default_rng(seed)
+    spacing = 0.036
+    across = max(1, int(round(math.sqrt(n / 4))))    # columns across the slope (z)
+    along = 4                                         # rows along the slope
+    layers = math.ceil(n / (across * along))
+    bodies = []
+    s = math.sqrt(0.5)
+    down = np.array([s, -s, 0.0])       # down the slope
+    normal = np.array([s, s, 0.0])      # out of the slope
+    base = np.array([-0.6, 0.6, 0.0])   # a point of the slope
+    for k in range(n):
+        layer, rest = divmod(k, across * along)
+        row, col = divmod(rest, across)
+        p = (base + down * (row * spacing) + normal * (0.03 + layer * spacing)
+             + np.array([0.0, 0.0, (col - (across - 1) / 2) * spacing]))
+        p += rng.uniform(-0.002, 0.002, 3)
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        bodies.append({"shape": "brick", "material": "brick", "position": [float(x) for x in p],
+                       "orientation": [float(x) for x in q]})
+    width = across * spacing + 1.0
+    return {
+        "format": 1, "title": f"bench: {n} bricks flowing down a 45 degree slope",
+        "simulation": {"dt": dt, "duration": 10.0, "gravity": [0.0, -9.81, 0.0], "seed": seed},
+        "output": {"file": "bench.h5", "snapshot_every": 0.01, "checkpoint_every": 1.0},
+        "materials": {"brick": {"density": 1700.0}, "forex": {"density": 1400.0}},
+        "interactions": [
+            {"pair": ["brick", "forex"], "kn": 1.0e5, "en2": 0.53, "kt_kn": 0.42, "mu": 0.46},
+            {"pair": ["brick", "brick"], "kn": 1.0e5, "en2": 0.13, "kt_kn": 0.27, "mu": 0.86}],
+        "shapes": {"brick": {"type": "box", "size": list(BRICK), "radius": 0.001}},
+        "bodies": bodies,
+        "supports": [
+            {"name": "slope", "type": "rectangle", "material": "forex", "origin": [-3 * s, 3 * s, -width / 2],
+             "u": [3 * s, -3 * s, 0.0], "v": [0.0, 0.0, width], "radius": 0.001},
+            {"name": "runout", "type": "rectangle", "material": "forex", "origin": [0.0, 0.0, -width / 2],
+             "u": [3.0, 0.0, 0.0], "v": [0.0, 0.0, width], "radius": 0.001}],
+    }
+
+
+def measure(n: int, threads: int, warmup: float, window: float, repeat: int):
+    import numba
+
+    from dembox.engine.simulation import Simulation
+    from dembox.model import build_model
+
+    numba.set_num_threads(threads)
+    model = build_model(parse_scenario(tomli_w.dumps(slope_scenario(n)), source="<bench>"))
+    sim = Simulation(model)
+    sim.initialise()
+    dt = sim.dt
+    rebuild_time = [0.0]
+    original = sim.rebuild
+
+    def timed_rebuild():
+        t0 = time.perf_counter()
+        original()
+        rebuild_time[0] += time.perf_counter() - t0
+
+    sim.rebuild = timed_rebuild
+    sim.advance(int(round(warmup / dt)))
+    rows = []
+    steps = max(1, int(round(window / dt)))
+    for _ in range(repeat):
+        rebuild_time[0] = 0.0
+        r0 = sim.rebuilds
+        t0 = time.perf_counter()
+        sim.advance(steps)
+        wall = time.perf_counter() - t0
+        rows.append({"us_per_body_step": 1e6 * wall / (steps * n),
+                     "body_steps_per_s": steps * n / wall,
+                     "contacts_per_body": sim.n_contacts / n,
+                     "rebuild_share": rebuild_time[0] / wall,
+                     "rebuilds_per_1000_steps": 1000.0 * (sim.rebuilds - r0) / steps})
+    med = {k: statistics.median(r[k] for r in rows) for k in rows[0]}
+    med["peak_rss_MB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    med["dt"] = dt
+    med["t_end"] = sim.time
+    return med
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--bricks", type=int, nargs="+", default=[500, 2000, 8000])
+    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--warmup", type=float, default=0.15, help="s of simulated time before measuring")
+    ap.add_argument("--window", type=float, default=0.02, help="s of simulated time per measurement")
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args(argv)
+    # compile once outside the measurements
+    measure(20, 1, 0.001, 0.001, 1)
+    print(f"{'bricks':>7} {'threads':>7} {'us/body-step':>13} {'body-steps/s':>13} {'contacts/body':>13} "
+          f"{'rebuild %':>9} {'rebuilds/1000':>13} {'peak MB':>8} {'dt':>9} {'t_end':>6}")
+    for n in args.bricks:
+        for th in args.threads:
+            m = measure(n, th, args.warmup, args.window, args.repeat)
+            print(f"{n:7d} {th:7d} {m['us_per_body_step']:13.3f} {m['body_steps_per_s']:13.3e} "
+                  f"{m['contacts_per_body']:13.2f} {100 * m['rebuild_share']:9.1f} "
+                  f"{m['rebuilds_per_1000_steps']:13.1f} {m['peak_rss_MB']:8.0f} {m['dt']:9.2e} "
+                  f"{m['t_end']:6.3f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
