@@ -70,6 +70,23 @@ class Model:
         return int(self.geometry.mass.shape[0])
 
 
+def build_law(interactions, mat_index: dict) -> Law:
+    """Material x material tables of kn, en2, kt = kt_kn * kn and mu (zeros where no pair is given)."""
+    nmat = len(mat_index)
+    kn = np.zeros((nmat, nmat))
+    en2 = np.ones((nmat, nmat))
+    kt = np.zeros((nmat, nmat))
+    mu = np.zeros((nmat, nmat))
+    for it in interactions:
+        a, b = mat_index[it.pair[0]], mat_index[it.pair[1]]
+        for x, y in ((a, b), (b, a)):
+            kn[x, y] = it.kn
+            en2[x, y] = it.en2
+            kt[x, y] = it.kt_kn * it.kn
+            mu[x, y] = it.mu
+    return Law(kn=kn, en2=en2, kt=kt, mu=mu)
+
+
 def _shape_of(spec) -> "shp.Shape":
     if spec.type == "box":
         return shp.box_shape(spec.name, spec.size, spec.radius)
@@ -173,19 +190,7 @@ def build_model(scenario, *, allow_unstable_dt: bool | None = None) -> Model:
         body_normals=np.ascontiguousarray(np.concatenate(normals) if normals else np.zeros((0, 3))),
         body_closed=np.array([s.nf >= 4 for s in body_shapes], np.bool_))
 
-    nmat = len(materials)
-    kn = np.zeros((nmat, nmat))
-    en2 = np.ones((nmat, nmat))
-    kt = np.zeros((nmat, nmat))
-    mu = np.zeros((nmat, nmat))
-    for it in scenario.interactions:
-        a, b = mat_index[it.pair[0]], mat_index[it.pair[1]]
-        for x, y in ((a, b), (b, a)):
-            kn[x, y] = it.kn
-            en2[x, y] = it.en2
-            kt[x, y] = it.kt_kn * it.kn
-            mu[x, y] = it.mu
-    law = Law(kn=kn, en2=en2, kt=kt, mu=mu)
+    law = build_law(scenario.interactions, mat_index)
 
     shapes_all = dict(shape_cache)
     shapes_all.update(support_shapes)

@@ -63,8 +63,10 @@ def _support_near(i, j, geo, pos, wv, wn, skin):
 
 
 @njit(cache=True, parallel=True)
-def body_pairs(geo, pos, wv, wn, skin):
-    """Sorted (i, j) pairs, i < j, of bodies that may touch before the next rebuild."""
+def body_pairs(geo, pos, wv, wn, skin, active):
+    """Sorted (i, j) pairs, i < j, of bodies that may touch before the next rebuild.
+
+    active[b] = 0 takes body b out of the scene (a support removed by a stage)."""
     nfree = geo.nfree
     nbody = geo.radius.shape[0]
     reach = geo.core_radius + geo.radius
@@ -126,7 +128,7 @@ def body_pairs(geo, pos, wv, wn, skin):
                         c -= 1
                     pair_j[c + 1] = v
             for j in range(nfree, nbody):
-                if _support_near(i, j, geo, pos, wv, wn, skin):
+                if active[j] != 0 and _support_near(i, j, geo, pos, wv, wn, skin):
                     if pass_ == 1:
                         pair_i[base + n] = i
                         pair_j[base + n] = j

@@ -61,6 +61,24 @@ class Simulation:
         self.dt = model.time_step.dt
         self.skin = model.skin
         self.initial_energy = None
+        self.active = np.ones(nb, np.int64)   # 0: a support taken out of the scene
+        self.law = model.law
+
+    # ------------------------------------------------------------------ scene changes
+    def remove_supports(self, names) -> None:
+        """Take supports out of the scene (their contacts open at once)."""
+        index = {name: b for b, name in enumerate(self.model.body_names) if b >= self.model.nfree}
+        for name in names:
+            if name not in index:
+                raise KeyError(name)
+            self.active[index[name]] = 0
+        self.rebuild()
+        loop.initial_forces(self.model.geometry, self.law, self.state, self.contacts_, self.features,
+                            self.body_start, self.body_groups, self.model.gravity, self.flags)
+
+    def set_law(self, law) -> None:
+        """Contact parameters from now on (a stage's overrides); histories are kept."""
+        self.law = law
 
     # ------------------------------------------------------------------ running
     @property
@@ -79,7 +97,8 @@ class Simulation:
         """New Verlet lists at the current positions; history carried over by identity."""
         geo = self.model.geometry
         st = self.state
-        pair_i, pair_j = neighbors.body_pairs(geo, st.pos, st.world_vertices, st.world_normals, self.skin)
+        pair_i, pair_j = neighbors.body_pairs(geo, st.pos, st.world_vertices, st.world_normals, self.skin,
+                                              self.active)
         (g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type,
          f_index) = neighbors.build_groups(geo, st.pos, st.world_vertices, st.world_normals, self.skin,
                                            pair_i, pair_j)
@@ -89,7 +108,7 @@ class Simulation:
                           ("feat_stop", g_fe)):
             getattr(new, name)[:] = arr
         old = self.contacts_
-        neighbors.transfer_history(old, old.body_i.shape[0], new, self.model.law, geo, self.energy_acc)
+        neighbors.transfer_history(old, old.body_i.shape[0], new, self.law, geo, self.energy_acc)
         self.contacts_ = new
         self.features = Features(ftype=f_type, findex=f_index)
         self.body_start, self.body_groups = neighbors.body_group_lists(self.model.nbody, g_i, g_j)
@@ -107,7 +126,7 @@ class Simulation:
         loop.update_world_geometry(geo, st, 0, self.model.nbody)
         st.angvel_half[...] = st.angvel
         self.rebuild()
-        loop.initial_forces(geo, self.model.law, st, self.contacts_, self.features, self.body_start,
+        loop.initial_forces(geo, self.law, st, self.contacts_, self.features, self.body_start,
                             self.body_groups, self.model.gravity, self.flags)
         self._check_flags()
         self.initial_energy = self.energies()
@@ -123,7 +142,7 @@ class Simulation:
         remaining = int(n_steps)
         m = self.model
         while remaining > 0:
-            status, done = loop.advance(m.geometry, m.law, self.state, self.contacts_, self.features,
+            status, done = loop.advance(m.geometry, self.law, self.state, self.contacts_, self.features,
                                         self.body_start, self.body_groups, self.ref_pos, self.ref_quat,
                                         m.gravity, self.dt, self.skin, remaining, self.counts,
                                         self.flags, self.moved)
@@ -169,9 +188,9 @@ class Simulation:
         mi = geo.material[c.body_i]
         mj = geo.material[c.body_j]
         touching = c.kind != 0
-        kn = m.law.kn[mi, mj]
-        en2 = m.law.en2[mi, mj]
-        kt = m.law.kt[mi, mj]
+        kn = self.law.kn[mi, mj]
+        en2 = self.law.en2[mi, mj]
+        kt = self.law.kt[mi, mj]
         en = np.where(touching, 0.5 * en2 * kn * c.overlap ** 2, 0.0)
         safe_kt = np.where(kt > 0, kt, 1.0)
         et = np.where(touching & (kt > 0), np.einsum("ij,ij->i", c.ft, c.ft) / (2.0 * safe_kt), 0.0)
@@ -237,6 +256,7 @@ class Simulation:
         out["ref_pos"] = self.ref_pos.copy()
         out["ref_quat"] = self.ref_quat.copy()
         out["counts"] = self.counts.copy()
+        out["active"] = self.active.copy()
         out["energy_acc"] = self.energy_acc.copy()
         out["initial_energy"] = np.array([self.initial_energy[k] for k in sorted(self.initial_energy)])
         out["step"] = int(self.counts[0])
@@ -256,6 +276,7 @@ class Simulation:
         self.ref_pos[...] = ckpt["ref_pos"]
         self.ref_quat[...] = ckpt["ref_quat"]
         self.counts[...] = ckpt["counts"]
+        self.active[...] = ckpt["active"]
         self.energy_acc[...] = ckpt["energy_acc"]
         keys = sorted(self.energies())
         self.initial_energy = dict(zip(keys, (float(x) for x in ckpt["initial_energy"])))
