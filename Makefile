@@ -3,7 +3,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test install clean
+.PHONY: demo test install clean clean-packings paper-random paper-ordered paper-bevel small-random small-ordered small-bevel
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -14,11 +14,45 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/dembox run scenarios/brick_drop.toml -o demo_brick_drop.h5 --overwrite
-	$(BIN)/dembox info demo_brick_drop.h5 --rebound
+	$(BIN)/dembox run scenarios/small_random.toml -o demo_small_random.h5 --overwrite
+	$(BIN)/dembox info demo_small_random.h5
+
+# Run a scenario to its end, resumable: a complete output is left alone, an incomplete one
+# (interrupted, killed, failed) is continued with --resume, a missing one is started.
+# $(1): scenario file, $(2): output file.
+define RUN_RESUMABLE
+	@if [ -f $(2) ]; then \
+	  status=$$($(BIN)/python -c "import sys; from dembox.store import read_run; r = read_run(sys.argv[1]); print(r.status); r.close()" $(2)) || exit 2; \
+	  if [ "$$status" = complete ]; then echo "$(2): complete"; \
+	  else echo "$(2): $$status, resuming"; $(BIN)/dembox run $(1) -o $(2) --resume; fi; \
+	else $(BIN)/dembox run $(1) -o $(2); fi
+	$(BIN)/dembox info $(2)
+endef
+
+paper-random: $(STAMP)
+	$(call RUN_RESUMABLE,scenarios/paper_random_40l.toml,paper_random_40l.h5)
+
+paper-ordered: $(STAMP)
+	$(call RUN_RESUMABLE,scenarios/paper_ordered_40l.toml,paper_ordered_40l.h5)
+
+paper-bevel: $(STAMP)
+	$(call RUN_RESUMABLE,scenarios/paper_ordered_bevel_40l.toml,paper_ordered_bevel_40l.h5)
+
+small-random: $(STAMP)
+	$(call RUN_RESUMABLE,scenarios/small_random.toml,small_random.h5)
+
+small-ordered: $(STAMP)
+	$(call RUN_RESUMABLE,scenarios/small_ordered.toml,small_ordered.h5)
+
+small-bevel: $(STAMP)
+	$(call RUN_RESUMABLE,scenarios/small_ordered_bevel.toml,small_ordered_bevel.h5)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q tests
 
 clean:
 	rm -rf $(VENV) *.h5 .pytest_cache
+
+# saved packings (stage save_state files) of the scenarios above
+clean-packings:
+	rm -rf packings

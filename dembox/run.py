@@ -17,6 +17,8 @@ import numpy as np
 
 from .engine.simulation import EngineError, Simulation
 from .model import CONTACT_FIELDS, STATE_FIELDS, Model, build_model
+from .stages import CHECKPOINT_UNITS as STAGE_CHECKPOINT_UNITS
+from .stages import StageRunner, load_packing, packing_key, plan_stages, save_packing, stage_series_specs
 from .store import RunStore, SeriesSpec, StoreError
 
 ENERGY_TERMS = {
@@ -91,7 +93,7 @@ def series_specs(model: Model) -> dict:
     for name, desc in CONTACT_COUNTS.items():
         contacts[name] = SeriesSpec((), "i8", "1", desc)
     contacts["max_overlap"] = SeriesSpec((), "f8", "m", "largest overlap of any contact")
-    return {"snapshots": snapshots, "energy": energy, "contacts": contacts}
+    return {"snapshots": snapshots, "energy": energy, "contacts": contacts, "stages": stage_series_specs()}
 
 
 def _string_list(names) -> str:
@@ -154,7 +156,7 @@ class Rows:
     """Series rows gathered between two commits."""
 
     def __init__(self):
-        self.snapshots, self.energy, self.contacts = [], [], []
+        self.snapshots, self.energy, self.contacts, self.stages = [], [], [], []
 
     def record(self, sim: Simulation) -> None:
         n = sim.model.nfree
@@ -173,14 +175,17 @@ class Rows:
 
     def take(self, specs: dict) -> dict:
         out = {}
-        for group, rows in (("snapshots", self.snapshots), ("energy", self.energy), ("contacts", self.contacts)):
+        for group, rows in (("snapshots", self.snapshots), ("energy", self.energy), ("contacts", self.contacts),
+                            ("stages", self.stages)):
+            if group not in specs:
+                continue
             out[group] = {}
             for name, spec in specs[group].items():
                 if rows:
                     out[group][name] = np.array([r[name] for r in rows], dtype=spec.dtype)
                 else:
                     out[group][name] = np.zeros((0,) + tuple(spec.row_shape), dtype=spec.dtype)
-        self.snapshots, self.energy, self.contacts = [], [], []
+        self.snapshots, self.energy, self.contacts, self.stages = [], [], [], []
         return out
 
 
@@ -190,6 +195,7 @@ def checkpoint_units() -> dict:
     units.update({"feature_type": "1", "feature_index": "1", "ref_pos": "m", "ref_quat": "1", "active": "1",
                   "counts": "1", "energy_acc": "J",
                   "initial_energy": "J", "step": "1", "time": "s", "dt": "s"})
+    units.update(STAGE_CHECKPOINT_UNITS)
     return units
 
 
@@ -223,6 +229,7 @@ class Progress:
 
     def __init__(self, quiet: bool, total_steps: int, dt: float, first_step: int, stream=None):
         self.quiet = quiet
+        self.label = ""
         self.total = total_steps
         self.dt = dt
         self.stream = stream or sys.stderr
@@ -240,7 +247,7 @@ class Progress:
         wall = now - self.start_wall
         rate = (step - self.start_step) / wall if wall > 0 else 0.0
         eta = f"{(self.total - step) / rate:7.1f} s" if rate > 0 else "      ?  "
-        self.stream.write(f"\r  t = {step * self.dt:.4f} / {self.total * self.dt:.4f} s   wall {wall:7.1f} s   "
+        self.stream.write(f"\r {self.label} t = {step * self.dt:.4f} / {self.total * self.dt:.4f} s   wall {wall:7.1f} s   "
                           f"{rate:9.0f} steps/s   ETA {eta} ")
         self.stream.flush()
 
@@ -262,67 +269,105 @@ class RunResult:
 
 def run_scenario(scenario, output: Path | str | None = None, *, resume: bool = False, overwrite: bool = False,
                  quiet: bool = False, allow_unstable_dt: bool | None = None, stop_after_steps: int | None = None,
-                 model: Model | None = None) -> RunResult:
-    """Run (or resume) a scenario into an HDF5 run file.
+                 model: Model | None = None, reuse_packings: bool = True, stream=None) -> RunResult:
+    """Run (or resume) a scenario into an HDF5 run file, stage after stage.
 
     stop_after_steps: stop (as if interrupted) once this many steps are done;
-    used by tests to produce an interrupted run.
+    used by tests to produce an interrupted run.  reuse_packings: load the state
+    saved by a stage's save_state when its key matches (see dembox/stages.py).
+    Notices (reused packings, stages capped by max_duration) go to `stream`
+    (default sys.stderr).
     """
     from .engine.simulation import Simulation
+    from .model import TimeStepError
     path = Path(output if output is not None else scenario.output.file)
     if model is None:
         model = build_model(scenario, allow_unstable_dt=allow_unstable_dt)
+    try:
+        plan = plan_stages(scenario, model, allow_unstable_dt)
+    except TimeStepError as exc:
+        raise RunError(str(exc)) from exc
     sched = Schedule.of(model)
     specs = series_specs(model)
     sim = Simulation(model)
+    runner = StageRunner(scenario, model, sim, plan, sched.snapshot_steps, stream=stream)
     rows = Rows()
+    ckpt_units = checkpoint_units()
+
+    def checkpoint() -> dict:
+        ck = sim.checkpoint()
+        ck.update(runner.checkpoint_entries())
+        return ck
+
     if resume:
         try:
             store = RunStore.open_resume(path, scenario_hash=scenario.canonical_hash)
         except StoreError as exc:
             raise RunError(str(exc)) from exc
         store.truncate_to_checkpoint()
-        sim.restore(store.load_checkpoint())
+        specs = {g: v for g, v in specs.items() if g in store.series_specs}   # files made before stages
+        ck = store.load_checkpoint()
+        sim.restore(ck)
         if sim.dt != sched.dt:
             raise RunError(f"{path}: the checkpoint was made with dt = {sim.dt}, the scenario now gives {sched.dt}")
+        if "stage_index" in ck:
+            runner.restore(ck)
     else:
         if path.exists() and not overwrite:
             raise RunError(f"{path}: the output file exists; pass --overwrite to replace it or --resume to continue it")
-        sim.initialise()
+        reused = _reuse_packing(scenario, model, sim, runner) if reuse_packings else None
+        if reused is None:
+            runner.begin_first()
         groups, units = model_datasets(model)
+        attrs = {"total_steps": runner.planned_total(), "dt": sched.dt, "source": str(scenario.source),
+                 "stage_names": _string_list(p.name for p in plan),
+                 "stage_reasons": "0 duration, 1 rest, 2 max_duration"}
+        attrs.update(runner.attrs())
+        attrs.update(_initial_fill_attrs(scenario))
+        if reused is not None:
+            attrs["reused_packing"] = reused
         try:
             store = RunStore.create(path, scenario_text=scenario.text, scenario_hash=scenario.canonical_hash,
                                     title=scenario.title, model=groups, model_units=units, series=specs,
-                                    attrs={"total_steps": sched.total_steps, "dt": sched.dt,
-                                           "source": str(scenario.source)},
-                                    overwrite=overwrite)
+                                    attrs=attrs, overwrite=overwrite)
         except StoreError as exc:
             raise RunError(str(exc)) from exc
         rows.record(sim)
-        store.commit(rows.take(specs), sim.checkpoint(), checkpoint_units(), status="running")
-    ckpt_units = checkpoint_units()
-    progress = Progress(quiet, sched.total_steps, sched.dt, sim.step)
+        if reused is not None and not runner.finished:
+            runner.begin(runner.index)      # after the first row: the row is the packing's state
+        rows.stages.extend(runner.stage_row(r) for r in runner.records)
+        store.commit(rows.take(specs), checkpoint(), ckpt_units, status="running")
+    progress = Progress(quiet, runner.planned_total(), sched.dt, sim.step)
+    runner.progress_shown = not quiet
     wall0 = _time.perf_counter()
     status, message = "complete", ""
     with _Interrupt() as interrupt:
         try:
-            while sim.step < sched.total_steps:
-                target = min(sched.total_steps, (sim.step // sched.snapshot_steps + 1) * sched.snapshot_steps)
+            while not runner.finished:
+                progress.label = f"[{runner.current.name}]" if runner.staged else ""
+                target = min(runner.boundary_step(),
+                             (sim.step // sched.snapshot_steps + 1) * sched.snapshot_steps)
                 if stop_after_steps is not None:
                     target = min(target, max(stop_after_steps, sim.step + 1))
                 sim.advance(target - sim.step)
-                on_snapshot = sim.step % sched.snapshot_steps == 0 or sim.step == sched.total_steps
+                reason = runner.check_end()
+                on_snapshot = sim.step % sched.snapshot_steps == 0 or reason is not None
                 if on_snapshot:
                     rows.record(sim)
                     sim.check_energy()
+                attrs = None
+                if reason is not None:
+                    attrs = _end_stage(scenario, model, sim, runner, reason, rows, checkpoint)
+                    progress.total = runner.planned_total()
                 progress.update(sim.step)
                 stopping = interrupt.requested is not None or (
                     stop_after_steps is not None and sim.step >= stop_after_steps)
-                if sim.step % sched.checkpoint_steps == 0 or sim.step == sched.total_steps or stopping:
-                    done = sim.step == sched.total_steps
-                    store.commit(rows.take(specs), sim.checkpoint(), ckpt_units,
-                                 status="complete" if done else ("interrupted" if stopping else "running"))
-                if stopping and sim.step < sched.total_steps:
+                done = runner.finished
+                if sim.step % sched.checkpoint_steps == 0 or reason is not None or done or stopping:
+                    store.commit(rows.take(specs), checkpoint(), ckpt_units,
+                                 status="complete" if done else ("interrupted" if stopping else "running"),
+                                 attrs=attrs)
+                if stopping and not done:
                     status = "interrupted"
                     message = (f"interrupted ({interrupt.requested or 'stop requested'}) at t = {sim.time:.6g} s; "
                                f"checkpoint written, continue with --resume")
@@ -339,3 +384,113 @@ def run_scenario(scenario, output: Path | str | None = None, *, resume: bool = F
         store.finish("complete", attrs={"wall_time_last_session": _time.perf_counter() - wall0})
     return RunResult(path=path, status=status, steps=sim.step, time=sim.time,
                      wall=_time.perf_counter() - wall0, message=message)
+
+
+def _fill_attr_values(prefix: str, m: dict) -> dict:
+    return {f"{prefix}_bulk_density": float(m["bulk_density"]), f"{prefix}_height": float(m["height"]),
+            f"{prefix}_volume": float(m["volume"]), f"{prefix}_mass": float(m["mass"]),
+            f"{prefix}_count": int(m["count"])}
+
+
+def _initial_fill_attrs(scenario) -> dict:
+    from .fills import measure_scenario_fill
+    out = {}
+    for f in scenario.fills:
+        m = measure_scenario_fill(scenario, f)
+        out.update(_fill_attr_values(f"fill_{f.name}_initial", m))
+    return out
+
+
+def _end_stage(scenario, model, sim, runner, reason, rows, checkpoint) -> dict:
+    """Close the current stage: its record, fill measures, packing; start the next one.
+
+    Returns the run-file attributes to commit with the stage boundary."""
+    from .fills import fill_measures_from_state
+    k = runner.index
+    measures = {}
+    attrs = {}
+    if scenario.fills:
+        nfree = model.nfree
+        all_m = fill_measures_from_state(scenario, model, sim.state.pos[:nfree], sim.state.quat[:nfree])
+        nxt = runner.plan[k + 1].spec if k + 1 < len(runner.plan) else None
+        for f in scenario.fills:
+            walls = {w.name for w in scenario.supports if w.container == f.container}
+            intact = not any(n in walls for p in runner.plan[: k + 1] for n in p.spec.remove)
+            if not intact:
+                continue
+            measures[f.name] = all_m[f.name]
+            # the packing as it sits in its container just before the container opens
+            opens = nxt is None or any(n in walls for n in nxt.remove)
+            if opens:
+                attrs.update(_fill_attr_values(f"fill_{f.name}", all_m[f.name]))
+                attrs[f"fill_{f.name}_stage"] = runner.current.name
+    rec = runner.end(reason, measures)
+    rows.stages.append(runner.stage_row(rec))
+    spec = runner.current.spec
+    runner.index = k + 1          # stage k done; k + 1 not begun (the state a packing holds)
+    if spec.save_state:
+        _save_packing(scenario, model, sim, runner, k, checkpoint)
+    if k + 1 < len(runner.plan):
+        runner.begin(k + 1)
+    attrs.update(runner.attrs())
+    return attrs
+
+
+def _packing_meta(scenario, model, sim, runner, k) -> dict:
+    from . import __version__
+    return {"scenario_source": str(scenario.source), "scenario_title": scenario.title,
+            "stage": runner.plan[k].name, "stage_index": int(k), "step": int(sim.step),
+            "time": float(sim.time), "dt": float(sim.dt), "nbody": int(model.nbody),
+            "nfree": int(model.nfree), "body_names_sha256": _names_hash(model),
+            "dembox_version": __version__,
+            "created": _time.strftime("%Y-%m-%dT%H:%M:%SZ", _time.gmtime())}
+
+
+def _names_hash(model) -> str:
+    import hashlib
+    return hashlib.sha256("\n".join(model.body_names).encode("utf-8")).hexdigest()
+
+
+def _save_packing(scenario, model, sim, runner, k, checkpoint) -> None:
+    spec = runner.plan[k].spec
+    key = packing_key(scenario, model, k)
+    target = Path(spec.save_state)
+    try:
+        save_packing(target, key, checkpoint(), _packing_meta(scenario, model, sim, runner, k))
+    except OSError as exc:
+        runner.notice(f"warning: could not save the packing of stage '{spec.name}' to {target}: {exc}")
+        return
+    runner.notice(f"saved packing {target} (state after stage '{spec.name}', key {key[:12]})")
+
+
+def _reuse_packing(scenario, model, sim, runner) -> str | None:
+    """Load the latest saved packing whose key matches; returns its file name, or None."""
+    plan = runner.plan
+    for k in range(len(plan) - 1, -1, -1):
+        spec = plan[k].spec
+        if not spec.save_state:
+            continue
+        target = Path(spec.save_state)
+        if not target.exists():
+            continue
+        key = packing_key(scenario, model, k)
+        try:
+            found = load_packing(target, key)
+        except (OSError, ValueError, KeyError) as exc:
+            runner.notice(f"packing {target} cannot be read ({exc}); computing the stages up to '{spec.name}'")
+            continue
+        if found is None:
+            runner.notice(f"packing {target} holds no state for this scenario up to stage '{spec.name}' "
+                          f"(key {key[:12]}); computing it")
+            continue
+        ck, meta = found
+        if (int(meta.get("nbody", -1)) != model.nbody or meta.get("body_names_sha256") != _names_hash(model)
+                or float(meta.get("dt", -1.0)) != sim.dt):
+            runner.notice(f"packing {target} (key {key[:12]}) does not fit this model; computing it")
+            continue
+        sim.restore(ck)
+        runner.restore(ck, begun=False)     # the caller begins the next stage
+        runner.notice(f"reused packing {target} (state after stage '{spec.name}' at t = {sim.time:.6g} s, "
+                      f"key {key[:12]})")
+        return str(target)
+    return None

@@ -5,20 +5,30 @@ See docs/scenario.md for the format and docs/specs/interfaces.md for the API.
 
 from .errors import ScenarioError
 from .model import (
+    WALL_FACES,
+    WALL_NAMES,
     BodySpec,
+    ContainerSpec,
+    FillSpec,
     Interaction,
     Material,
     Output,
     Scenario,
     ShapeSpec,
     Simulation,
+    StageSpec,
     SupportSpec,
 )
 from .schema import FORMAT, canonical_hash, load_scenario, parse_scenario, quat_from_euler_deg
 
 __all__ = [
     "FORMAT",
+    "WALL_FACES",
+    "WALL_NAMES",
     "BodySpec",
+    "ContainerSpec",
+    "FillSpec",
+    "StageSpec",
     "Interaction",
     "Material",
     "Output",

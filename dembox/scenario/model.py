@@ -58,6 +58,10 @@ class ShapeSpec:
     size: Vec3 | None = None                   # box: outer size, rounding included
     vertices: tuple[Vec3, ...] | None = None   # polyhedron: core vertices (user frame)
     faces: tuple[tuple[int, ...], ...] | None = None  # polyhedron, optional
+    # a bevelled box (type = "box" with bevel_deg in the file) is handed to the model as
+    # type "polyhedron" with its computed core vertices and faces; size keeps the outer size
+    bevel_deg: float = 0.0                     # degrees; 0 = plain box
+    bevel_faces: int = 0                       # number of tilted faces (1..3), 0 = none
 
 
 @dataclass(frozen=True)
@@ -70,6 +74,7 @@ class BodySpec:
     orientation: Quat         # unit Hamilton quaternion [w, x, y, z], body -> world
     velocity: Vec3 = (0.0, 0.0, 0.0)          # m/s
     angular_velocity: Vec3 = (0.0, 0.0, 0.0)  # rad/s, world frame
+    fill: int | None = None   # index in [[fills]] of the fill that made this body (None: [[bodies]])
 
 
 @dataclass(frozen=True)
@@ -85,6 +90,78 @@ class SupportSpec:
     size: Vec3 | None = None         # box (outer size, rounding included)
     position: Vec3 | None = None     # box centre, m
     orientation: Quat | None = None  # box, unit quaternion [w, x, y, z]
+    container: str | None = None     # wall of the container box of this name (see ContainerSpec)
+    wall: str | None = None          # which wall: base, gate, back, left, right or lid
+
+
+#: the walls of a container box: (axis, side) of the face of the inner volume each one
+#: closes, in the box frame: x along the box's length, from the gate (-x) to the back (+x);
+#: y across, from left (-y) to right (+y) looking at the gate from inside; z depth, from
+#: the base (-z) to the lid (+z)
+WALL_FACES = {"gate": (0, -1), "back": (0, +1), "left": (1, -1), "right": (1, +1),
+              "base": (2, -1), "lid": (2, +1)}
+WALL_NAMES = ("base", "gate", "back", "left", "right", "lid")
+
+
+@dataclass(frozen=True)
+class ContainerSpec:
+    """A box made of thin fixed walls ([[supports]] type = "box" with walls)."""
+    index: int                # index in [[supports]]
+    name: str
+    material: str
+    size: Vec3                # inner size: along the length (x), across (y), depth (z), m
+    wall_thickness: float     # m, outer thickness of every wall (rounding included)
+    radius: float             # m, rounding radius of the walls
+    position: Vec3            # centre of the inner volume, world frame, m
+    orientation: Quat         # box frame -> world
+    walls: tuple[str, ...]    # the walls that exist, in file order
+
+    def wall_support(self, wall: str) -> str:
+        return f"{self.name}.{wall}"
+
+
+@dataclass(frozen=True)
+class StageSpec:
+    """One stage of the run ([[stages]]); see docs/scenario.md."""
+    index: int
+    name: str
+    duration: float | None            # s; None for until = "rest"
+    until: str | None                 # "rest" or None
+    max_duration: float | None        # s, cap of an until = "rest" stage
+    rest_kinetic_energy: float | None  # J, threshold of until = "rest" (default filled in)
+    rest_time: float                  # s, the kinetic energy stays below the threshold this long
+    gravity: Vec3                     # m/s2 during the stage
+    interactions: tuple[Interaction, ...]   # the full contact law of the stage (base + overrides)
+    overridden: tuple[tuple[str, str], ...]  # pairs (alphabetical) whose values the stage overrides
+    remove: tuple[str, ...]           # supports taken out at the stage's start (names, globs expanded)
+    save_state: str | None            # packing file written when the stage ends
+
+    @property
+    def longest(self) -> float:
+        """The longest the stage can last, s."""
+        return self.duration if self.duration is not None else self.max_duration  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class FillSpec:
+    """A [[fills]] entry: bodies generated inside a container (see dembox/fills.py)."""
+    index: int
+    name: str
+    type: str                         # "random" | "ordered"
+    container: str
+    shape: str
+    material: str
+    count: int                        # bodies made (resolved from count / bulk_volume / bulk_density)
+    bulk_volume: float | None         # m3, as given
+    bulk_density: float | None        # kg/m3, as given
+    bottom: str                       # wall the pile rests on (layers grow away from it)
+    seed: int
+    gap: float                        # m, clearance between bodies and walls as placed
+    spacing: float | None = None      # random: lattice pitch, m (None = automatic)
+    axes: tuple[str, str, str] = ("x", "y", "z")  # ordered: container axis of each body axis
+    flips: bool = False               # ordered: random 180 degree turns about the body axes
+    layout: tuple[int, int, int] = (0, 0, 0)       # sites along (stacking axis, cross axis a, b)
+    first_body: int = 0               # index of its first body in Scenario.bodies
 
 
 def _pair_key(a: str, b: str) -> tuple[str, str]:
@@ -105,6 +182,9 @@ class Scenario:
     text: str = field(repr=False)
     source: str
     canonical_hash: str
+    stages: tuple[StageSpec, ...] = ()        # empty: one stage of simulation.duration
+    fills: tuple[FillSpec, ...] = ()
+    containers: dict[str, ContainerSpec] = field(default_factory=dict)
 
     def interaction(self, a: str, b: str) -> Interaction | None:
         """The interaction for the unordered material pair (a, b), or None."""
@@ -112,6 +192,15 @@ class Scenario:
             if it.involves(a, b):
                 return it
         return None
+
+    def run_stages(self) -> tuple[StageSpec, ...]:
+        """The stages the run goes through: [[stages]], or one stage of simulation.duration."""
+        if self.stages:
+            return self.stages
+        return (StageSpec(index=0, name="run", duration=self.simulation.duration, until=None,
+                          max_duration=None, rest_kinetic_energy=None, rest_time=0.0,
+                          gravity=self.simulation.gravity, interactions=self.interactions,
+                          overridden=(), remove=(), save_state=None),)
 
     def used_pairs(self) -> list[tuple[str, str]]:
         """Material pairs that can touch, each written in alphabetical order, sorted.
@@ -132,7 +221,7 @@ def _used_pairs_with_witness(bodies, supports):
             key = _pair_key(m, b.material)
             if key not in seen:
                 seen.add(key)
-                yield key, (m, b.material, f"bodies[{i}] can touch bodies[{b.index}]")
+                yield key, (m, b.material, f"{_who(bodies, i)} can touch {_who(bodies, b.index)}")
         if b.material not in first_of:
             first_of[b.material] = b.index
         # (m, m) pairs appear when the second body of material m is seen (loop above).
@@ -141,4 +230,11 @@ def _used_pairs_with_witness(bodies, supports):
             key = _pair_key(m, s.material)
             if key not in seen:
                 seen.add(key)
-                yield key, (m, s.material, f"bodies[{i}] can touch supports[{s.index}] '{s.name}'")
+                yield key, (m, s.material, f"{_who(bodies, i)} can touch supports[{s.index}] '{s.name}'")
+
+
+def _who(bodies, i: int) -> str:
+    b = bodies[i]
+    if b.fill is None:
+        return f"bodies[{i}]"
+    return f"fills[{b.fill}] body '{b.name}'"

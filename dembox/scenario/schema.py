@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import hashlib
 import json
@@ -15,8 +16,12 @@ import tomli_w
 
 from .errors import ScenarioError
 from .model import (
+    WALL_NAMES,
     BodySpec,
+    ContainerSpec,
+    FillSpec,
     Interaction,
+    StageSpec,
     Material,
     Output,
     Scenario,
@@ -33,14 +38,14 @@ MISSING = "nothing (the key is missing)"
 
 # Allowed keys per table, in documentation order (used for "one of ..." messages).
 TOP_KEYS = ("format", "title", "simulation", "output", "materials", "interactions",
-            "shapes", "bodies", "supports")
+            "shapes", "bodies", "supports", "fills", "stages")
 SIMULATION_KEYS = ("dt", "duration", "gravity", "seed", "dt_safety", "allow_unstable_dt", "skin")
 OUTPUT_KEYS = ("file", "snapshot_every", "checkpoint_every")
 MATERIAL_KEYS = ("density",)
 INTERACTION_KEYS = ("pair", "kn", "en2", "kt_kn", "mu")
 SHAPE_TYPES = ("box", "polyhedron", "sphere")
 SHAPE_KEYS = {
-    "box": ("type", "size", "radius"),
+    "box": ("type", "size", "radius", "bevel_deg", "bevel_faces"),
     "polyhedron": ("type", "vertices", "faces", "radius"),
     "sphere": ("type", "radius"),
 }
@@ -50,8 +55,20 @@ SUPPORT_TYPES = ("rectangle", "box")
 SUPPORT_KEYS = {
     "rectangle": ("name", "type", "material", "origin", "u", "v", "radius"),
     "box": ("name", "type", "material", "size", "position", "orientation_deg", "orientation",
-            "radius"),
+            "radius", "walls", "wall_thickness"),
 }
+STAGE_KEYS = ("name", "duration", "until", "max_duration", "rest_kinetic_energy", "rest_time",
+              "gravity", "interactions", "remove", "save_state")
+STAGE_INTERACTION_KEYS = INTERACTION_KEYS
+FILL_TYPES = ("random", "ordered")
+_FILL_COMMON = ("name", "type", "container", "shape", "material", "count", "bulk_volume",
+                "bulk_density", "bottom", "seed", "gap")
+FILL_KEYS = {"random": _FILL_COMMON + ("spacing",), "ordered": _FILL_COMMON + ("axes", "flips")}
+#: default threshold of until = "rest": this many joules per free body
+REST_KE_PER_BODY = 1.0e-6
+#: default time the kinetic energy must stay below the threshold, s
+REST_TIME = 0.05
+MAX_BEVEL_DEG = 30.0
 
 _BARE = re.compile(r"^[A-Za-z0-9_-]+$")
 
@@ -258,6 +275,7 @@ def _parse_simulation(ctx: _Ctx, doc: dict) -> Simulation:
     t = _table(ctx, _require(ctx, doc, "simulation", "", "a [simulation] table"), "simulation")
     p = "simulation"
     _check_keys(ctx, t, SIMULATION_KEYS, p)
+    staged = "stages" in doc
     dt_expected = 'a positive number of seconds or "auto"'
     dt_raw = _require(ctx, t, "dt", p, dt_expected)
     if isinstance(dt_raw, str):
@@ -266,8 +284,14 @@ def _parse_simulation(ctx: _Ctx, doc: dict) -> Simulation:
         dt = None
     else:
         dt = _positive(ctx, dt_raw, f"{p}.dt", dt_expected)
-    duration = _positive(ctx, _require(ctx, t, "duration", p, "a positive number of seconds"),
-                         f"{p}.duration", "a positive number of seconds")
+    if staged:
+        if "duration" in t:
+            raise ctx.err(f"{p}.duration", "no duration when [[stages]] are given (each stage has "
+                          "its own duration or until = \"rest\")", _show(t["duration"]))
+        duration = 0.0   # the sum of the stages' longest durations, filled in later
+    else:
+        duration = _positive(ctx, _require(ctx, t, "duration", p, "a positive number of seconds"),
+                             f"{p}.duration", "a positive number of seconds")
     gravity = _vector(ctx, _require(ctx, t, "gravity", p, "an array of 3 finite numbers (m/s2)"),
                       f"{p}.gravity", 3, "an array of 3 finite numbers (m/s2)")
     seed_raw = _require(ctx, t, "seed", p, "an integer >= 0")
@@ -410,7 +434,10 @@ def _parse_shapes(ctx: _Ctx, doc: dict) -> dict[str, ShapeSpec]:
         _check_keys(ctx, s, SHAPE_KEYS[typ], p)
         if typ == "box":
             size, r = _box_size(ctx, s, p)
-            out[name] = ShapeSpec(name=name, type=typ, radius=r, size=size)
+            if "bevel_deg" in s or "bevel_faces" in s:
+                out[name] = _parse_bevel(ctx, name, s, p, size, r)
+            else:
+                out[name] = ShapeSpec(name=name, type=typ, radius=r, size=size)
         elif typ == "sphere":
             r = _positive(ctx, _require(ctx, s, "radius", p, "a positive radius in m"),
                           f"{p}.radius", "a positive radius in m")
@@ -418,6 +445,30 @@ def _parse_shapes(ctx: _Ctx, doc: dict) -> dict[str, ShapeSpec]:
         else:
             out[name] = _parse_polyhedron(ctx, name, s, p)
     return out
+
+
+def _parse_bevel(ctx: _Ctx, name: str, s: dict, p: str, size, r: float) -> ShapeSpec:
+    """A box with bevel_deg (and bevel_faces): a convex polyhedron of the same outer size."""
+    from .geometry import BOX_FACES, bevel_is_valid, bevelled_box_core
+
+    what = f"an angle in degrees in (0, {MAX_BEVEL_DEG:g}]"
+    deg = _number(ctx, _require(ctx, s, "bevel_deg", p, what + " (bevel_faces needs it)"),
+                  f"{p}.bevel_deg", what)
+    if not 0.0 < deg <= MAX_BEVEL_DEG:
+        raise ctx.err(f"{p}.bevel_deg", what, _show(s["bevel_deg"]))
+    nf = s.get("bevel_faces", 3)
+    if not isinstance(nf, int) or isinstance(nf, bool) or not 1 <= nf <= 3:
+        raise ctx.err(f"{p}.bevel_faces", "an integer 1, 2 or 3 (number of tilted faces)",
+                      _describe(nf))
+    core = bevelled_box_core(size, r, deg, nf)
+    if not bevel_is_valid(core):
+        raise ctx.err(f"{p}.bevel_deg", "a bevel small enough to keep every face of the core "
+                      f"(size {_show(list(size))}, radius {r!r})", _show(s["bevel_deg"]))
+    verts = tuple(tuple(float(x) for x in v) for v in core)
+    faces = BOX_FACES
+    _check_polyhedron_geometry(ctx, name, verts, faces, r, p)
+    return ShapeSpec(name=name, type="polyhedron", radius=r, size=size, vertices=verts,  # type: ignore[arg-type]
+                     faces=faces, bevel_deg=deg, bevel_faces=nf)
 
 
 def _parse_polyhedron(ctx: _Ctx, name: str, s: dict, p: str) -> ShapeSpec:
@@ -476,10 +527,14 @@ def _check_polyhedron_geometry(ctx, name, verts, faces, r, p) -> None:
 
 
 def _parse_bodies(ctx: _Ctx, doc: dict, shapes: dict, materials: dict) -> tuple[BodySpec, ...]:
-    raw = _require(ctx, doc, "bodies", "", "at least one [[bodies]] entry")
+    has_fills = bool(doc.get("fills"))
+    if has_fills and "bodies" not in doc:
+        return ()
+    raw = _require(ctx, doc, "bodies", "", "at least one [[bodies]] entry (or a [[fills]] entry)")
     items = _array_of_tables(ctx, raw, "bodies")
-    if not items:
-        raise ctx.err("bodies", "at least one [[bodies]] entry (a free body)", "none")
+    if not items and not has_fills:
+        raise ctx.err("bodies", "at least one [[bodies]] entry (a free body) or a [[fills]] entry",
+                      "none")
     out = []
     names: dict[str, int] = {}
     for i, t in enumerate(items):
@@ -520,10 +575,13 @@ def _parse_bodies(ctx: _Ctx, doc: dict, shapes: dict, materials: dict) -> tuple[
     return tuple(out)
 
 
-def _parse_supports(ctx: _Ctx, doc: dict, materials: dict,
-                    bodies: tuple[BodySpec, ...] = ()) -> tuple[SupportSpec, ...]:
+def _parse_supports(ctx: _Ctx, doc: dict, materials: dict, bodies: tuple[BodySpec, ...] = ()
+                    ) -> tuple[tuple[SupportSpec, ...], dict[str, ContainerSpec]]:
+    from .geometry import container_wall
+
+    containers: dict[str, ContainerSpec] = {}
     if "supports" not in doc:
-        return ()
+        return (), containers
     body_names = {b.name: b.index for b in bodies}
     items = _array_of_tables(ctx, doc["supports"], "supports")
     out = []
@@ -564,6 +622,20 @@ def _parse_supports(ctx: _Ctx, doc: dict, materials: dict,
                           f"{p}.radius", "a positive radius in m")
             out.append(SupportSpec(index=i, name=name, type=typ, material=material, radius=r,
                                    origin=origin, u=u, v=v))  # type: ignore[arg-type]
+        elif "walls" in t or "wall_thickness" in t:
+            c = _parse_container(ctx, t, p, i, name, material)
+            containers[name] = c
+            for w in c.walls:
+                wname = c.wall_support(w)
+                if wname in names or wname in body_names:
+                    raise ctx.err(f"{p}.walls", f"walls whose support names are free ('{wname}' "
+                                  "is already used)", _show(t["walls"]))
+                names[wname] = i
+                position, dims = container_wall(c.position, c.orientation, c.size,
+                                                c.wall_thickness, w)
+                out.append(SupportSpec(index=i, name=wname, type="box", material=material,
+                                       radius=c.radius, size=dims, position=position,  # type: ignore[arg-type]
+                                       orientation=c.orientation, container=name, wall=w))
         else:
             size, r = _box_size(ctx, t, p)
             position = _vector(ctx, _require(ctx, t, "position", p,
@@ -571,6 +643,297 @@ def _parse_supports(ctx: _Ctx, doc: dict, materials: dict,
             q = _orientation(ctx, t, p)
             out.append(SupportSpec(index=i, name=name, type=typ, material=material, radius=r,
                                    size=size, position=position, orientation=q))  # type: ignore[arg-type]
+    return tuple(out), containers
+
+
+def _parse_container(ctx: _Ctx, t: dict, p: str, i: int, name: str, material: str) -> ContainerSpec:
+    what = "an array of 3 positive numbers (inner size in m: length, across, depth)"
+    size = _vector(ctx, _require(ctx, t, "size", p, what), f"{p}.size", 3, what)
+    if not all(x > 0 for x in size):
+        raise ctx.err(f"{p}.size", what, _show(t["size"]))
+    wexp = ("an array of distinct wall names, at least one, from "
+            + ", ".join(f'"{w}"' for w in WALL_NAMES))
+    raw = _require(ctx, t, "walls", p, wexp)
+    if not isinstance(raw, list) or not raw:
+        raise ctx.err(f"{p}.walls", wexp, _describe(raw))
+    walls = []
+    for w in raw:
+        if not isinstance(w, str) or w not in WALL_NAMES:
+            close = difflib.get_close_matches(w, WALL_NAMES, n=1) if isinstance(w, str) else []
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            raise ctx.err(f"{p}.walls", wexp + hint, f"{_show(raw)} ({_describe(w)} is not a wall)")
+        if w in walls:
+            raise ctx.err(f"{p}.walls", wexp, f"{_show(raw)} ('{w}' twice)")
+        walls.append(w)
+    texp = "a positive wall thickness in m (outer, rounding included)"
+    thick = _positive(ctx, _require(ctx, t, "wall_thickness", p, texp), f"{p}.wall_thickness", texp)
+    r = _positive(ctx, _require(ctx, t, "radius", p, "a positive radius in m"), f"{p}.radius",
+                  "a positive radius in m")
+    if r >= 0.5 * thick:
+        raise ctx.err(f"{p}.radius", f"less than half of the wall thickness ({0.5 * thick!r} m)",
+                      _show(t["radius"]))
+    position = _vector(ctx, _require(ctx, t, "position", p,
+                                     "an array of 3 finite numbers (m, centre of the inner volume)"),
+                       f"{p}.position")
+    q = _orientation(ctx, t, p)
+    return ContainerSpec(index=i, name=name, material=material, size=size,  # type: ignore[arg-type]
+                         wall_thickness=thick, radius=r, position=position,  # type: ignore[arg-type]
+                         orientation=q, walls=tuple(walls))
+
+
+# --------------------------------------------------------------------------- fills
+def _int_at_least(ctx: _Ctx, v: Any, key: str, low: int, what: str) -> int:
+    if not isinstance(v, int) or isinstance(v, bool) or v < low:
+        raise ctx.err(key, what, _describe(v))
+    return int(v)
+
+
+def _parse_fills(ctx: _Ctx, doc: dict, sim: Simulation, shapes: dict, materials: dict,
+                 containers: dict, supports, bodies) -> tuple[tuple[FillSpec, ...], list[BodySpec]]:
+    if "fills" not in doc:
+        return (), []
+    from dembox import fills as _fills
+
+    items = _array_of_tables(ctx, doc["fills"], "fills")
+    taken = {b.name for b in bodies} | {s.name for s in supports}
+    out: list[FillSpec] = []
+    made: list[BodySpec] = []
+    fill_names: dict[str, int] = {}
+    for i, t in enumerate(items):
+        p = f"fills[{i}]"
+        typ = _type_of(ctx, t, p, FILL_TYPES, FILL_KEYS)
+        _check_keys(ctx, t, FILL_KEYS[typ], p)
+        name = f"fill{i}"
+        if "name" in t:
+            name = _string(ctx, t["name"], f"{p}.name", "a unique non-empty name")
+        if name in fill_names:
+            raise ctx.err(f"{p}.name", f"a unique fill name (fills[{fill_names[name]}] is '{name}')",
+                          f"'{name}'")
+        fill_names[name] = i
+        cname = _string(ctx, _require(ctx, t, "container", p, "the name of a container"),
+                        f"{p}.container", "the name of a container")
+        if cname not in containers:
+            listed = ", ".join(f"'{c}'" for c in containers) or "none defined"
+            close = difflib.get_close_matches(cname, list(containers), n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            raise ctx.err(f"{p}.container", "the name of a container (a [[supports]] box with "
+                          f"walls): {listed}{hint}", f"'{cname}'")
+        container = containers[cname]
+        shape = _string(ctx, _require(ctx, t, "shape", p, "a shape name"), f"{p}.shape", "a shape name")
+        if shape not in shapes:
+            raise ctx.err(f"{p}.shape", _known("shape", shape, shapes), f"'{shape}'")
+        material = _string(ctx, _require(ctx, t, "material", p, "a material name"),
+                           f"{p}.material", "a material name")
+        if material not in materials:
+            raise ctx.err(f"{p}.material", _known("material", material, materials), f"'{material}'")
+        count = None
+        if "count" in t:
+            count = _int_at_least(ctx, t["count"], f"{p}.count", 1, "an integer >= 1")
+        vol = (_positive(ctx, t["bulk_volume"], f"{p}.bulk_volume", "a positive volume in m3")
+               if "bulk_volume" in t else None)
+        rho = (_positive(ctx, t["bulk_density"], f"{p}.bulk_density", "a positive density in kg/m3")
+               if "bulk_density" in t else None)
+        combos = ('count, or bulk_volume with bulk_density' if typ == "random"
+                  else 'count, or bulk_volume (optionally with bulk_density)')
+        if count is not None and (vol is not None or rho is not None):
+            k = "bulk_volume" if vol is not None else "bulk_density"
+            raise ctx.err(f"{p}.{k}", f"{combos}; not count as well", _show(t[k]))
+        if count is None:
+            if vol is None:
+                raise ctx.err(f"{p}.count" if rho is None else f"{p}.bulk_volume",
+                              combos, MISSING)
+            if rho is None and typ == "random":
+                raise ctx.err(f"{p}.bulk_density", combos + " (a random fill's density is only "
+                              "known once it has settled)", MISSING)
+        bottom = "base"
+        if "bottom" in t:
+            bottom = t["bottom"]
+            if not isinstance(bottom, str) or bottom not in WALL_NAMES:
+                raise ctx.err(f"{p}.bottom", "one of " + ", ".join(f'"{w}"' for w in WALL_NAMES),
+                              _describe(bottom))
+        if bottom not in container.walls:
+            raise ctx.err(f"{p}.bottom", f"a wall of container '{cname}' ("
+                          + ", ".join(f'"{w}"' for w in container.walls) + ")", f'"{bottom}"')
+        seed = sim.seed
+        if "seed" in t:
+            seed = _int_at_least(ctx, t["seed"], f"{p}.seed", 0, "an integer >= 0")
+        gap = (_non_negative(ctx, t["gap"], f"{p}.gap", "a clearance >= 0 in m") if "gap" in t
+               else _fills.default_gap(shapes[shape]))
+        spacing = None
+        if "spacing" in t:
+            spacing = _positive(ctx, t["spacing"], f"{p}.spacing", "a positive lattice pitch in m")
+        axes = ("x", "y", "z")
+        if "axes" in t:
+            aexp = 'an array of the 3 distinct axis names "x", "y", "z" (container axis of body x, y, z)'
+            ax = t["axes"]
+            if (not isinstance(ax, list) or len(ax) != 3 or not all(isinstance(a, str) for a in ax)
+                    or sorted(ax) != ["x", "y", "z"]):
+                raise ctx.err(f"{p}.axes", aexp, _describe(ax))
+            axes = tuple(ax)
+        flips = False
+        if "flips" in t:
+            flips = t["flips"]
+            if not isinstance(flips, bool):
+                raise ctx.err(f"{p}.flips", "true or false", _describe(flips))
+        spec = FillSpec(index=i, name=name, type=typ, container=cname, shape=shape, material=material,
+                        count=count or 0, bulk_volume=vol, bulk_density=rho, bottom=bottom, seed=seed,
+                        gap=gap, spacing=spacing, axes=axes, flips=flips)  # type: ignore[arg-type]
+        first = len(bodies) + len(made)
+        try:
+            spec, new = _fills.place(spec, container, shapes[shape], materials[material].density, first)
+        except _fills.FillError as e:
+            raise ctx.err(f"{p}.{e.key}", e.expected, e.found) from None
+        for b in new:
+            if b.name in taken:
+                raise ctx.err(f"{p}.name", f"a fill name whose body names are free ('{b.name}' is "
+                              "already used)", f"'{name}'")
+        taken.update(b.name for b in new)
+        out.append(spec)
+        made.extend(new)
+    return tuple(out), made
+
+
+# --------------------------------------------------------------------------- stages
+def _parse_stage_interactions(ctx: _Ctx, raw: Any, p: str, materials: dict,
+                              base: tuple[Interaction, ...]):
+    items = _array_of_tables(ctx, raw, f"{p}.interactions")
+    by_pair = {_pair_key(*it.pair): it for it in base}
+    merged = dict(by_pair)
+    seen: dict[tuple[str, str], int] = {}
+    for i, t in enumerate(items):
+        q = f"{p}.interactions[{i}]"
+        _check_keys(ctx, t, STAGE_INTERACTION_KEYS, q)
+        pair_expected = "an array of 2 material names"
+        pair = _require(ctx, t, "pair", q, pair_expected)
+        if not isinstance(pair, list) or len(pair) != 2 or not all(isinstance(x, str) for x in pair):
+            raise ctx.err(f"{q}.pair", pair_expected, _describe(pair))
+        for x in pair:
+            if x not in materials:
+                raise ctx.err(f"{q}.pair", _known("material", x, materials), f"'{x}'")
+        key = _pair_key(pair[0], pair[1])
+        if key not in by_pair:
+            raise ctx.err(f"{q}.pair", "a material pair given in [[interactions]] (a stage overrides "
+                          "base values)", _show(pair))
+        if key in seen:
+            raise ctx.err(f"{q}.pair", f"a material pair not already overridden in this stage "
+                          f"({p}.interactions[{seen[key]}])", _show(pair))
+        seen[key] = i
+        if not any(k in t for k in ("kn", "en2", "kt_kn", "mu")):
+            raise ctx.err(q, "at least one of kn, en2, kt_kn, mu to override", "only the pair")
+        old = merged[key]
+        vals = {"kn": old.kn, "en2": old.en2, "kt_kn": old.kt_kn, "mu": old.mu}
+        if "kn" in t:
+            vals["kn"] = _positive(ctx, t["kn"], f"{q}.kn", "a positive stiffness in N/m")
+        if "en2" in t:
+            en2_what = "a number in (0, 1] (unloading / loading stiffness)"
+            v = _number(ctx, t["en2"], f"{q}.en2", en2_what)
+            if not 0.0 < v <= 1.0:
+                raise ctx.err(f"{q}.en2", en2_what, _show(t["en2"]))
+            vals["en2"] = v
+        if "kt_kn" in t:
+            vals["kt_kn"] = _non_negative(ctx, t["kt_kn"], f"{q}.kt_kn", "a number >= 0 (kt / kn)")
+        if "mu" in t:
+            vals["mu"] = _non_negative(ctx, t["mu"], f"{q}.mu", "a friction coefficient >= 0")
+        merged[key] = Interaction(pair=old.pair, **vals)
+    full = tuple(merged[_pair_key(*it.pair)] for it in base)
+    return full, tuple(sorted(seen))
+
+
+def _parse_stages(ctx: _Ctx, doc: dict, sim: Simulation, materials: dict,
+                  interactions: tuple[Interaction, ...], supports, nfree: int) -> tuple[StageSpec, ...]:
+    if "stages" not in doc:
+        return ()
+    import fnmatch
+
+    items = _array_of_tables(ctx, doc["stages"], "stages")
+    if not items:
+        raise ctx.err("stages", "at least one [[stages]] entry", "none")
+    support_names = [s.name for s in supports]
+    removed: dict[str, int] = {}
+    names: dict[str, int] = {}
+    out = []
+    for i, t in enumerate(items):
+        p = f"stages[{i}]"
+        _check_keys(ctx, t, STAGE_KEYS, p)
+        name = _string(ctx, _require(ctx, t, "name", p, "a unique non-empty name"), f"{p}.name",
+                       "a unique non-empty name")
+        if name in names:
+            raise ctx.err(f"{p}.name", f"a unique stage name (stages[{names[name]}] is '{name}')",
+                          f"'{name}'")
+        names[name] = i
+        duration = until = max_duration = rest_ke = None
+        rest_time = REST_TIME
+        if "duration" in t and "until" in t:
+            raise ctx.err(f"{p}.until", "either duration or until, not both", _show(t["until"]))
+        if "duration" in t:
+            duration = _positive(ctx, t["duration"], f"{p}.duration", "a positive number of seconds")
+            for k in ("max_duration", "rest_kinetic_energy", "rest_time"):
+                if k in t:
+                    raise ctx.err(f"{p}.{k}", 'a key of until = "rest" stages only (this stage has '
+                                  'a duration)', _show(t[k]))
+        elif "until" in t:
+            until = t["until"]
+            if until != "rest":
+                raise ctx.err(f"{p}.until", '"rest" (the kinetic energy of the free bodies below '
+                              'rest_kinetic_energy)', _describe(until))
+            max_duration = _positive(ctx, _require(ctx, t, "max_duration", p,
+                                                   'a positive number of seconds (the cap of an until = '
+                                                   '"rest" stage)'),
+                                     f"{p}.max_duration", "a positive number of seconds")
+            rest_ke = REST_KE_PER_BODY * nfree
+            if "rest_kinetic_energy" in t:
+                rest_ke = _positive(ctx, t["rest_kinetic_energy"], f"{p}.rest_kinetic_energy",
+                                    "a positive energy in J")
+            if "rest_time" in t:
+                rest_time = _non_negative(ctx, t["rest_time"], f"{p}.rest_time",
+                                          "a number of seconds >= 0")
+        else:
+            raise ctx.err(f"{p}.duration", 'a positive number of seconds, or until = "rest"', MISSING)
+        gravity = sim.gravity
+        if "gravity" in t:
+            gravity = _vector(ctx, t["gravity"], f"{p}.gravity", 3, "an array of 3 finite numbers (m/s2)")
+        full, overridden = interactions, ()
+        if "interactions" in t:
+            full, overridden = _parse_stage_interactions(ctx, t["interactions"], p, materials,
+                                                         interactions)
+        remove: list[str] = []
+        if "remove" in t:
+            rexp = "an array of support names (or glob patterns such as \"box.*\")"
+            raw = t["remove"]
+            if not isinstance(raw, list):
+                raise ctx.err(f"{p}.remove", rexp, _describe(raw))
+            for j, pat in enumerate(raw):
+                rk = f"{p}.remove[{j}]"
+                if not isinstance(pat, str) or not pat:
+                    raise ctx.err(rk, rexp, _describe(pat))
+                if any(ch in pat for ch in "*?["):
+                    hits = [n for n in fnmatch.filter(support_names, pat)
+                            if n not in removed and n not in remove]
+                    if not hits:
+                        raise ctx.err(rk, "a pattern matching a support still in the scene",
+                                      f'"{pat}"')
+                    remove.extend(hits)
+                    continue
+                if pat not in support_names:
+                    close = difflib.get_close_matches(pat, support_names, n=1)
+                    hint = f" (did you mean '{close[0]}'?)" if close else ""
+                    listed = ", ".join(f"'{n}'" for n in support_names) or "none defined"
+                    raise ctx.err(rk, f"the name of a support: {listed}{hint}", f'"{pat}"')
+                if pat in removed:
+                    raise ctx.err(rk, f"a support still in the scene (stages[{removed[pat]}] "
+                                  "removes it)", f'"{pat}"')
+                if pat in remove:
+                    raise ctx.err(rk, "each support once", f'"{pat}" twice')
+                remove.append(pat)
+            for n in remove:
+                removed[n] = i
+        save_state = None
+        if "save_state" in t:
+            save_state = _string(ctx, t["save_state"], f"{p}.save_state", "a non-empty file name")
+        out.append(StageSpec(index=i, name=name, duration=duration, until=until,
+                             max_duration=max_duration, rest_kinetic_energy=rest_ke,
+                             rest_time=rest_time, gravity=gravity, interactions=full,  # type: ignore[arg-type]
+                             overridden=overridden, remove=tuple(remove), save_state=save_state))
     return tuple(out)
 
 
@@ -616,7 +979,12 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     interactions = _parse_interactions(ctx, doc, materials)
     shapes = _parse_shapes(ctx, doc)
     bodies = _parse_bodies(ctx, doc, shapes, materials)
-    supports = _parse_supports(ctx, doc, materials, bodies)
+    supports, containers = _parse_supports(ctx, doc, materials, bodies)
+    fills, made = _parse_fills(ctx, doc, simulation, shapes, materials, containers, supports, bodies)
+    if made:
+        bodies = bodies + tuple(made)
+    if not bodies:
+        raise ctx.err("fills", "at least one body ([[bodies]] or a fill)", "none")
 
     pairs = {it.pair if it.pair[0] <= it.pair[1] else (it.pair[1], it.pair[0])
              for it in interactions}
@@ -625,10 +993,14 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
             raise ctx.err("interactions",
                           f"an entry with pair = {json.dumps([a, b])} ({reason})", "none")
 
+    stages = _parse_stages(ctx, doc, simulation, materials, interactions, supports, len(bodies))
+    if stages:
+        simulation = dataclasses.replace(simulation, duration=sum(st.longest for st in stages))
     return Scenario(
         format=fmt, title=title, simulation=simulation, output=output, materials=materials,
         interactions=interactions, shapes=shapes, bodies=bodies, supports=supports,
         text=text, source=source, canonical_hash=canonical_hash(doc),
+        stages=stages, fills=fills, containers=containers,
     )
 
 
