@@ -19,7 +19,8 @@ from . import shapes as shp
 Geometry = namedtuple("Geometry", [
     "nfree", "mass", "inv_mass", "inertia", "inv_inertia", "radius", "core_radius", "material",
     "vert_start", "body_vertices", "edge_start", "edges", "face_start", "face_offsets",
-    "face_vertex", "body_normals", "body_closed"])
+    "face_vertex", "body_normals", "body_closed", "face_offset", "face_edge_normal", "face_edge_offset",
+    "vertex_nbr_start", "vertex_nbr"])
 Law = namedtuple("Law", ["kn", "en2", "kt", "mu"])
 State = namedtuple("State", [
     "pos", "quat", "vel", "angvel", "angvel_half", "angmom", "acc", "angacc", "force", "torque",
@@ -68,6 +69,45 @@ class Model:
     @property
     def nbody(self) -> int:
         return int(self.geometry.mass.shape[0])
+
+
+def vertex_neighbours(nv: int, edges) -> dict:
+    """CSR of the vertices joined to each vertex by an edge (global indices)."""
+    counts = np.zeros(nv + 1, np.int64)
+    for a, b in edges:
+        counts[a + 1] += 1
+        counts[b + 1] += 1
+    start = np.cumsum(counts)
+    fill = start[:-1].copy()
+    nbr = np.zeros(start[-1], np.int64)
+    for a, b in edges:
+        nbr[fill[a]] = b
+        fill[a] += 1
+        nbr[fill[b]] = a
+        fill[b] += 1
+    return {"vertex_nbr_start": start.astype(np.int64), "vertex_nbr": nbr}
+
+
+def face_planes(vertices, face_offsets, face_vertex, normals) -> dict:
+    """Body-frame data of every face for fast point tests: plane offset n . a0, and for
+    each polygon edge the unit inward in-plane normal m = n x e / |e| and its offset m . a."""
+    nf = face_offsets.shape[0] - 1
+    face_offset = np.zeros(nf)
+    edge_normal = np.zeros((face_vertex.shape[0], 3))
+    edge_offset = np.zeros(face_vertex.shape[0])
+    for f in range(nf):
+        start, stop = face_offsets[f], face_offsets[f + 1]
+        loop = face_vertex[start:stop]
+        n = normals[f]
+        face_offset[f] = n @ vertices[loop[0]]
+        for k in range(len(loop)):
+            a = vertices[loop[k]]
+            b = vertices[loop[(k + 1) % len(loop)]]
+            m = np.cross(n, b - a)
+            m /= np.linalg.norm(m)
+            edge_normal[start + k] = m
+            edge_offset[start + k] = m @ a
+    return {"face_offset": face_offset, "face_edge_normal": edge_normal, "face_edge_offset": edge_offset}
 
 
 def build_law(interactions, mat_index: dict) -> Law:
@@ -188,7 +228,11 @@ def build_model(scenario, *, allow_unstable_dt: bool | None = None) -> Model:
         edges=np.ascontiguousarray(np.concatenate(edges) if edges else np.zeros((0, 2), np.int64)),
         face_start=face_start, face_offsets=face_offsets, face_vertex=face_vertex,
         body_normals=np.ascontiguousarray(np.concatenate(normals) if normals else np.zeros((0, 3))),
-        body_closed=np.array([s.nf >= 4 for s in body_shapes], np.bool_))
+        body_closed=np.array([s.nf >= 4 for s in body_shapes], np.bool_),
+        **vertex_neighbours(vert_start[-1], np.concatenate(edges) if edges else np.zeros((0, 2), np.int64)),
+        **face_planes(np.ascontiguousarray(np.concatenate(verts) if verts else np.zeros((0, 3))),
+                      face_offsets, face_vertex,
+                      np.ascontiguousarray(np.concatenate(normals) if normals else np.zeros((0, 3)))))
 
     law = build_law(scenario.interactions, mat_index)
 
@@ -206,7 +250,10 @@ def build_model(scenario, *, allow_unstable_dt: bool | None = None) -> Model:
     if not time_step.auto and time_step.dt > time_step.critical and not allow:
         raise TimeStepError(time_step)
     reach = geometry.core_radius[:nfree] + geometry.radius[:nfree]
-    skin = sim.skin if sim.skin is not None else 0.25 * float(np.min(reach))
+    # default skin: 6 % of the smallest circumradius (1 mm for the paper's bricks); measured
+    # on the 500-brick slope bench: 7.0 us/body-step at 1 mm against 16.3 at 4.3 mm (a larger
+    # skin lists many more candidate features than it saves in rebuilds)
+    skin = sim.skin if sim.skin is not None else 0.06 * float(np.min(reach))
     return Model(scenario=scenario, geometry=geometry, law=law, shapes=shapes_all, body_names=names,
                  body_shape=shape_names, material_names=materials, initial=initial,
                  gravity=np.asarray(sim.gravity, float), time_step=time_step, skin=float(skin))

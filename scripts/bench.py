@@ -32,7 +32,7 @@ from dembox.scenario import parse_scenario  # noqa: E402
 BRICK = (0.031, 0.015, 0.008)
 
 
-def slope_scenario(n: int, seed: int = 1, dt: float | str = "auto") -> dict:
+def slope_scenario(n: int, seed: int = 1, dt: float | str = "auto", skin: float | None = None) -> dict:
     """n bricks on a lattice above a 45° plate joined to a horizontal plate at x = 0."""
     rng = np.random.default_rng(seed)
     spacing = 0.036
@@ -57,7 +57,8 @@ def slope_scenario(n: int, seed: int = 1, dt: float | str = "auto") -> dict:
     width = across * spacing + 1.0
     return {
         "format": 1, "title": f"bench: {n} bricks flowing down a 45 degree slope",
-        "simulation": {"dt": dt, "duration": 10.0, "gravity": [0.0, -9.81, 0.0], "seed": seed},
+        "simulation": {"dt": dt, "duration": 10.0, "gravity": [0.0, -9.81, 0.0], "seed": seed,
+                       **({"skin": skin} if skin else {})},
         "output": {"file": "bench.h5", "snapshot_every": 0.01, "checkpoint_every": 1.0},
         "materials": {"brick": {"density": 1700.0}, "forex": {"density": 1400.0}},
         "interactions": [
@@ -73,14 +74,14 @@ def slope_scenario(n: int, seed: int = 1, dt: float | str = "auto") -> dict:
     }
 
 
-def measure(n: int, threads: int, warmup: float, window: float, repeat: int):
+def measure(n: int, threads: int, warmup: float, window: float, repeat: int, skin=None):
     import numba
 
     from dembox.engine.simulation import Simulation
     from dembox.model import build_model
 
     numba.set_num_threads(threads)
-    model = build_model(parse_scenario(tomli_w.dumps(slope_scenario(n)), source="<bench>"))
+    model = build_model(parse_scenario(tomli_w.dumps(slope_scenario(n, skin=skin)), source="<bench>"))
     sim = Simulation(model)
     sim.initialise()
     dt = sim.dt
@@ -111,6 +112,8 @@ def measure(n: int, threads: int, warmup: float, window: float, repeat: int):
     med["peak_rss_MB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     med["dt"] = dt
     med["t_end"] = sim.time
+    med["groups_per_body"] = sim.contacts_.body_i.shape[0] / n
+    med["features_per_body"] = sim.features.ftype.shape[0] / n
     return med
 
 
@@ -121,18 +124,20 @@ def main(argv=None):
     ap.add_argument("--warmup", type=float, default=0.15, help="s of simulated time before measuring")
     ap.add_argument("--window", type=float, default=0.02, help="s of simulated time per measurement")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--skin", type=float, default=None, help="Verlet skin (m); default: the engine's")
     args = ap.parse_args(argv)
     # compile once outside the measurements
     measure(20, 1, 0.001, 0.001, 1)
     print(f"{'bricks':>7} {'threads':>7} {'us/body-step':>13} {'body-steps/s':>13} {'contacts/body':>13} "
-          f"{'rebuild %':>9} {'rebuilds/1000':>13} {'peak MB':>8} {'dt':>9} {'t_end':>6}")
+          f"{'rebuild %':>9} {'rebuilds/1000':>13} {'peak MB':>8} {'dt':>9} {'t_end':>6} {'groups/body':>11} "
+          f"{'feats/body':>10}")
     for n in args.bricks:
         for th in args.threads:
-            m = measure(n, th, args.warmup, args.window, args.repeat)
+            m = measure(n, th, args.warmup, args.window, args.repeat, args.skin)
             print(f"{n:7d} {th:7d} {m['us_per_body_step']:13.3f} {m['body_steps_per_s']:13.3e} "
                   f"{m['contacts_per_body']:13.2f} {100 * m['rebuild_share']:9.1f} "
                   f"{m['rebuilds_per_1000_steps']:13.1f} {m['peak_rss_MB']:8.0f} {m['dt']:9.2e} "
-                  f"{m['t_end']:6.3f}", flush=True)
+                  f"{m['t_end']:6.3f} {m['groups_per_body']:11.1f} {m['features_per_body']:10.1f}", flush=True)
 
 
 if __name__ == "__main__":

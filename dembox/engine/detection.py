@@ -246,6 +246,91 @@ def closest_listed_feature(px, py, pz, b, feat_type, feat_index, start, stop, ge
     return ftype, feat, best, cx, cy, cz, nx, ny, nz
 
 
+@njit(cache=True)
+def closest_listed_feature_body(px, py, pz, b, feat_type, feat_index, start, stop, geo):
+    """closest_listed_feature with p and the result in body b's own frame (static geometry).
+
+    One pass over the candidates keeps the best face (plane distance, the point
+    projecting inside it) and the best edge interior or vertex (squared
+    distance); a face wins ties against edges and vertices, an edge against a
+    vertex.  Only the winner's closest point and normal are then computed.
+    (Written as a single loop with little state on purpose: the three-loop
+    version compiled to code about seven times slower.)"""
+    bv = geo.body_vertices
+    bn = geo.body_normals
+    best_face = math.inf
+    face = -1
+    best_other2 = math.inf
+    other = -1
+    other_type = FEATURE_NONE
+    for k in range(start, stop):
+        t = feat_type[k]
+        i = feat_index[k]
+        if t == FEATURE_FACE:
+            d = px * bn[i, 0] + py * bn[i, 1] + pz * bn[i, 2] - geo.face_offset[i]
+            if d >= 0.0 and d < best_face:
+                inside = True
+                for e in range(geo.face_offsets[i], geo.face_offsets[i + 1]):
+                    if (px * geo.face_edge_normal[e, 0] + py * geo.face_edge_normal[e, 1]
+                            + pz * geo.face_edge_normal[e, 2]) < geo.face_edge_offset[e]:
+                        inside = False
+                if inside:
+                    best_face = d
+                    face = i
+        elif t == FEATURE_EDGE:
+            a = geo.edges[i, 0]
+            q = geo.edges[i, 1]
+            ax, ay, az = bv[a, 0], bv[a, 1], bv[a, 2]
+            ex, ey, ez = bv[q, 0] - ax, bv[q, 1] - ay, bv[q, 2] - az
+            s = ((px - ax) * ex + (py - ay) * ey + (pz - az) * ez) / (ex * ex + ey * ey + ez * ez)
+            if s > 0.0 and s < 1.0:
+                qx = ax + s * ex - px
+                qy = ay + s * ey - py
+                qz = az + s * ez - pz
+                d2 = qx * qx + qy * qy + qz * qz
+                if d2 < best_other2:
+                    best_other2 = d2
+                    other = i
+                    other_type = FEATURE_EDGE
+        else:
+            qx = bv[i, 0] - px
+            qy = bv[i, 1] - py
+            qz = bv[i, 2] - pz
+            d2 = qx * qx + qy * qy + qz * qz
+            if d2 < best_other2:
+                best_other2 = d2
+                other = i
+                other_type = FEATURE_VERTEX
+    best_other = math.sqrt(best_other2)
+    tie = 1.0e-12 * geo.core_radius[b]
+    ftype = FEATURE_NONE
+    feat = -1
+    dist = math.inf
+    cx = cy = cz = nx = ny = nz = 0.0
+    if face >= 0 and best_face <= best_other + tie:
+        ftype = FEATURE_FACE
+        feat = face
+        dist = best_face
+        nx, ny, nz = bn[face, 0], bn[face, 1], bn[face, 2]
+        cx, cy, cz = px - dist * nx, py - dist * ny, pz - dist * nz
+    elif other >= 0 and best_other > 0.0:
+        ftype = other_type
+        feat = other
+        dist = best_other
+        if other_type == FEATURE_EDGE:
+            a = geo.edges[other, 0]
+            q = geo.edges[other, 1]
+            ax, ay, az = bv[a, 0], bv[a, 1], bv[a, 2]
+            ex, ey, ez = bv[q, 0] - ax, bv[q, 1] - ay, bv[q, 2] - az
+            s = ((px - ax) * ex + (py - ay) * ey + (pz - az) * ez) / (ex * ex + ey * ey + ez * ez)
+            cx, cy, cz = ax + s * ex, ay + s * ey, az + s * ez
+        else:
+            cx, cy, cz = bv[other, 0], bv[other, 1], bv[other, 2]
+        inv = 1.0 / best_other
+        nx, ny, nz = (px - cx) * inv, (py - cy) * inv, (pz - cz) * inv
+    return ftype, feat, dist, cx, cy, cz, nx, ny, nz
+
+
 @njit(cache=True, inline='always')
 def vertex_kind(ftype):
     if ftype == FEATURE_FACE:

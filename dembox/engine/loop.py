@@ -28,7 +28,7 @@ from numba import njit, prange
 
 from .contact_law import normal_elastic_energy, normal_force
 from .detection import (FEATURE_NONE, FEATURE_VERTEX, KIND_EDGE_EDGE, KIND_NONE, SIDE_EDGE_EDGE,
-                        SIDE_VERTEX_OF_I, closest_feature, closest_listed_feature, edge_edge_contact,
+                        SIDE_VERTEX_OF_I, closest_listed_feature_body, edge_edge_contact,
                         vertex_kind)
 from .geometry import quat_multiply, quat_to_matrix_into
 
@@ -126,6 +126,13 @@ def drift(geo, st, dt):
 
 
 @njit(cache=True)
+def drift_serial(geo, st, dt):
+    """Serial twin of drift (small scenes: no thread start-up cost)."""
+    for b in range(geo.nfree):
+        _drift_body(geo, st, b, dt)
+
+
+@njit(cache=True)
 def _drift_body(geo, st, b, dt):
     for k in range(3):
         st.vel[b, k] += 0.5 * dt * st.acc[b, k]
@@ -178,15 +185,20 @@ def edge_group_contact(c, g, geo, wv):
             0.5 * ((az - ri * nz) + (bz + rj * nz)), nx, ny, nz)
 
 
-@njit(cache=True)
-def _mutually_closest(v, w, i, geo, wv, wn):
-    """True when vertex v of body i is the closest feature of i to the vertex w."""
-    back = closest_feature(wv[w, 0], wv[w, 1], wv[w, 2], i, geo, wv, wn)
-    return back[0] == FEATURE_VERTEX and back[1] == v
+@njit(cache=True, inline='always')
+def _in_vertex_region(v, px, py, pz, geo, wv):
+    """True when p lies in the Voronoi region of the convex core's vertex v:
+    (p - v) . (u - v) <= 0 for every vertex u joined to v by an edge."""
+    vx, vy, vz = wv[v, 0], wv[v, 1], wv[v, 2]
+    for k in range(geo.vertex_nbr_start[v], geo.vertex_nbr_start[v + 1]):
+        u = geo.vertex_nbr[k]
+        if (px - vx) * (wv[u, 0] - vx) + (py - vy) * (wv[u, 1] - vy) + (pz - vz) * (wv[u, 2] - vz) > 0.0:
+            return False
+    return True
 
 
 @njit(cache=True)
-def vertex_group_contact(c, feats, g, geo, wv, wn):
+def vertex_group_contact(c, feats, g, geo, wv, wn, pos, rot):
     """Vertex group g now: (kind, overlap, point, normal), kind 0 when apart."""
     i = c.body_i[g]
     j = c.body_j[g]
@@ -197,14 +209,29 @@ def vertex_group_contact(c, feats, g, geo, wv, wn):
     v = c.vertex[g]
     px, py, pz = wv[v, 0], wv[v, 1], wv[v, 2]
     other = j if side == SIDE_VERTEX_OF_I else i
-    ftype, feat, dist, cx, cy, cz, nx, ny, nz = closest_listed_feature(
-        px, py, pz, other, feats.ftype, feats.findex, c.feat_start[g], c.feat_stop[g], geo, wv, wn)
+    # the vertex in the other body's frame: the features there are static
+    r00, r01, r02 = rot[other, 0, 0], rot[other, 0, 1], rot[other, 0, 2]
+    r10, r11, r12 = rot[other, 1, 0], rot[other, 1, 1], rot[other, 1, 2]
+    r20, r21, r22 = rot[other, 2, 0], rot[other, 2, 1], rot[other, 2, 2]
+    dx, dy, dz = px - pos[other, 0], py - pos[other, 1], pz - pos[other, 2]
+    bx = r00 * dx + r10 * dy + r20 * dz
+    by = r01 * dx + r11 * dy + r21 * dz
+    bz = r02 * dx + r12 * dy + r22 * dz
+    ftype, feat, dist, cbx, cby, cbz, nbx, nby, nbz = closest_listed_feature_body(
+        bx, by, bz, other, feats.ftype, feats.findex, c.feat_start[g], c.feat_stop[g], geo)
     if ftype == FEATURE_NONE or dist >= rsum:
         return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    cx = pos[other, 0] + r00 * cbx + r01 * cby + r02 * cbz
+    cy = pos[other, 1] + r10 * cbx + r11 * cby + r12 * cbz
+    cz = pos[other, 2] + r20 * cbx + r21 * cby + r22 * cbz
+    nx = r00 * nbx + r01 * nby + r02 * nbz
+    ny = r10 * nbx + r11 * nby + r12 * nbz
+    nz = r20 * nbx + r21 * nby + r22 * nbz
     if ftype == FEATURE_VERTEX:
         # vertex-vertex is counted once (from the vertex of i), and only between
         # vertices that are each other's closest feature
-        if side != SIDE_VERTEX_OF_I or not _mutually_closest(v, feat, i, geo, wv, wn):
+        if side != SIDE_VERTEX_OF_I or not _in_vertex_region(v, wv[feat, 0], wv[feat, 1], wv[feat, 2],
+                                                             geo, wv):
             return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     kind = vertex_kind(ftype)
     if side == SIDE_VERTEX_OF_I:
@@ -226,12 +253,19 @@ def evaluate_contacts(geo, law, st, c, feats, dt):
 
 
 @njit(cache=True)
+def evaluate_contacts_serial(geo, law, st, c, feats, dt):
+    """Serial twin of evaluate_contacts (small scenes: no thread start-up cost)."""
+    for g in range(c.body_i.shape[0]):
+        _evaluate_group(geo, law, st, c, feats, dt, g)
+
+
+@njit(cache=True)
 def _evaluate_group(geo, law, st, c, feats, dt, g):
     if c.side[g] == SIDE_EDGE_EDGE:
         kind, h, px, py, pz, nx, ny, nz = edge_group_contact(c, g, geo, st.world_vertices)
     else:
         kind, h, px, py, pz, nx, ny, nz = vertex_group_contact(c, feats, g, geo, st.world_vertices,
-                                                               st.world_normals)
+                                                               st.world_normals, st.pos, st.rot)
     if kind == KIND_NONE:
         if c.kind[g] != KIND_NONE or c.fn[g] != 0.0:
             _open_group(c, g, law, geo)
@@ -314,6 +348,13 @@ def accumulate_forces(geo, st, c, body_start, body_groups):
 
 
 @njit(cache=True)
+def accumulate_forces_serial(geo, st, c, body_start, body_groups):
+    """Serial twin of accumulate_forces (small scenes: no thread start-up cost)."""
+    for b in range(geo.nfree):
+        _accumulate_body(geo, st, c, body_start, body_groups, b)
+
+
+@njit(cache=True)
 def _accumulate_body(geo, st, c, body_start, body_groups, b):
     fx = fy = fz = 0.0
     mx = my = mz = 0.0
@@ -350,6 +391,13 @@ def kick(geo, st, gravity, dt, half, flags):
 
 
 @njit(cache=True)
+def kick_serial(geo, st, gravity, dt, half, flags):
+    """Serial twin of kick (small scenes: no thread start-up cost)."""
+    for b in range(geo.nfree):
+        _kick_body(geo, st, gravity, dt, half, flags, b)
+
+
+@njit(cache=True)
 def _kick_body(geo, st, gravity, dt, half, flags, b):
     im = geo.inv_mass[b]
     for k in range(3):
@@ -380,6 +428,13 @@ def displacement_since_rebuild(geo, st, ref_pos, ref_quat, dt, out):
 
 
 @njit(cache=True)
+def displacement_since_rebuild_serial(geo, st, ref_pos, ref_quat, dt, out):
+    """Serial twin of displacement_since_rebuild (small scenes: no thread start-up cost)."""
+    for b in range(geo.nfree):
+        out[b] = _displacement_body(geo, st, ref_pos, ref_quat, dt, b)
+
+
+@njit(cache=True)
 def _displacement_body(geo, st, ref_pos, ref_quat, dt, b):
     d2 = 0.0
     for k in range(3):
@@ -393,8 +448,11 @@ def _displacement_body(geo, st, ref_pos, ref_quat, dt, b):
 
 @njit(cache=True)
 def advance(geo, law, st, c, feats, body_start, body_groups, ref_pos, ref_quat, gravity, dt, skin,
-            n_steps, counts, flags, moved):
+            n_steps, counts, flags, moved, parallel):
     """Run up to n_steps steps; counts[0] is the step counter.
+
+    parallel: use the multi-threaded kernels (worth it from a few dozen bodies;
+    the serial twins give bit-identical results).
 
     Returns (status, steps_done): STATUS_REBUILD after a step when the next
     drift would take some body more than skin / 2 from where it was at the last
@@ -403,15 +461,24 @@ def advance(geo, law, st, c, feats, body_start, body_groups, ref_pos, ref_quat, 
     nfree = geo.nfree
     limit = 0.5 * skin
     for s in range(n_steps):
-        drift(geo, st, dt)
-        evaluate_contacts(geo, law, st, c, feats, dt)
-        accumulate_forces(geo, st, c, body_start, body_groups)
-        kick(geo, st, gravity, dt, True, flags)
+        if parallel:
+            drift(geo, st, dt)
+            evaluate_contacts(geo, law, st, c, feats, dt)
+            accumulate_forces(geo, st, c, body_start, body_groups)
+            kick(geo, st, gravity, dt, True, flags)
+        else:
+            drift_serial(geo, st, dt)
+            evaluate_contacts_serial(geo, law, st, c, feats, dt)
+            accumulate_forces_serial(geo, st, c, body_start, body_groups)
+            kick_serial(geo, st, gravity, dt, True, flags)
         counts[0] += 1
         for b in range(nfree):
             if flags[b] != 0:
                 return STATUS_NONFINITE, s + 1
-        displacement_since_rebuild(geo, st, ref_pos, ref_quat, dt, moved)
+        if parallel:
+            displacement_since_rebuild(geo, st, ref_pos, ref_quat, dt, moved)
+        else:
+            displacement_since_rebuild_serial(geo, st, ref_pos, ref_quat, dt, moved)
         for b in range(nfree):
             if moved[b] > limit:
                 return STATUS_REBUILD, s + 1

@@ -11,6 +11,7 @@ from ..model import CONTACT_FIELDS, STATE_FIELDS, Contacts, Features, Model, Sta
 from . import loop, neighbors
 from .detection import KIND_NAMES
 
+PARALLEL_MIN_BODIES = 32
 _INT_FIELDS = {"body_i", "body_j", "key", "side", "vertex", "other", "feat_start", "feat_stop", "kind"}
 _VEC_FIELDS = {"ft", "point", "normal", "force"}
 
@@ -62,6 +63,8 @@ class Simulation:
         self.skin = model.skin
         self.initial_energy = None
         self.active = np.ones(nb, np.int64)   # 0: a support taken out of the scene
+        # threads pay off from a few dozen bodies; below, the serial kernels (same results)
+        self.parallel = model.nfree >= PARALLEL_MIN_BODIES
         self.law = model.law
 
     # ------------------------------------------------------------------ scene changes
@@ -145,7 +148,7 @@ class Simulation:
             status, done = loop.advance(m.geometry, self.law, self.state, self.contacts_, self.features,
                                         self.body_start, self.body_groups, self.ref_pos, self.ref_quat,
                                         m.gravity, self.dt, self.skin, remaining, self.counts,
-                                        self.flags, self.moved)
+                                        self.flags, self.moved, self.parallel)
             remaining -= done
             if status == loop.STATUS_NONFINITE:
                 self._check_flags()
