@@ -23,3 +23,7 @@ def _engine_source_hash() -> str:
 if "NUMBA_CACHE_DIR" not in os.environ:
     _base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     os.environ["NUMBA_CACHE_DIR"] = os.path.join(_base, "dembox", "numba", _engine_source_hash())
+    import sys as _sys
+    if "numba" in _sys.modules:  # numba was imported first: make it read the setting again
+        from numba.core import config as _config
+        _config.reload_config()

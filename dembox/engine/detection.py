@@ -202,53 +202,12 @@ def _vertex_distance(px, py, pz, v, wv):
     return True, dist, qx, qy, qz, (px - qx) / dist, (py - qy) / dist, (pz - qz) / dist
 
 
-@njit(cache=True, inline='always')
-def closest_listed_feature(px, py, pz, b, feat_type, feat_index, start, stop, geo, wv, wn):
-    """closest_feature restricted to the listed candidate features of body b.
-
-    The lists hold every feature that can come within reach before the next
-    rebuild, so the closest feature within reach is always among them."""
-    best = math.inf
-    ftype = FEATURE_NONE
-    feat = -1
-    cx = cy = cz = nx = ny = nz = 0.0
-    tie = 1.0e-12 * geo.core_radius[b]
-    # faces first, so that they win ties against their own edges and vertices
-    for k in range(start, stop):
-        if feat_type[k] != FEATURE_FACE:
-            continue
-        f = feat_index[k]
-        d, inside = point_face(px, py, pz, f, geo, wv, wn)
-        if d >= 0.0 and inside and d < best:
-            best = d
-            ftype = FEATURE_FACE
-            feat = f
-            cx, cy, cz = px - d * wn[f, 0], py - d * wn[f, 1], pz - d * wn[f, 2]
-            nx, ny, nz = wn[f, 0], wn[f, 1], wn[f, 2]
-    for k in range(start, stop):
-        t = feat_type[k]
-        if t == FEATURE_EDGE:
-            res = _edge_distance(px, py, pz, feat_index[k], geo, wv)
-            if res[0] and res[1] < best - tie:
-                best = res[1]
-                ftype = FEATURE_EDGE
-                feat = feat_index[k]
-                cx, cy, cz, nx, ny, nz = res[2], res[3], res[4], res[5], res[6], res[7]
-    for k in range(start, stop):
-        t = feat_type[k]
-        if t == FEATURE_VERTEX:
-            res = _vertex_distance(px, py, pz, feat_index[k], wv)
-            if res[0] and res[1] < best - tie:
-                best = res[1]
-                ftype = FEATURE_VERTEX
-                feat = feat_index[k]
-                cx, cy, cz, nx, ny, nz = res[2], res[3], res[4], res[5], res[6], res[7]
-    return ftype, feat, best, cx, cy, cz, nx, ny, nz
-
-
 @njit(cache=True)
 def closest_listed_feature_body(px, py, pz, b, feat_type, feat_index, start, stop, geo):
-    """closest_listed_feature with p and the result in body b's own frame (static geometry).
+    """Closest of the listed candidate features of body b to the point p, in b's own frame.
+
+    The lists hold every feature that can come within reach before the next
+    rebuild, so the closest feature within reach is always among them.
 
     One pass over the candidates keeps the best face (plane distance, the point
     projecting inside it) and the best edge interior or vertex (squared

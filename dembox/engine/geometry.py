@@ -50,28 +50,3 @@ def closest_on_segment(px, py, pz, ax, ay, az, bx, by, bz):
     if t > 1.0:
         return 1.0
     return t
-
-
-@njit(cache=True)
-def segment_segment_interior(p1, q1, p2, q2, parallel_tol):
-    """Closest points of segments [p1, q1] and [p2, q2] when both lie strictly inside.
-
-    Returns (ok, s, t): ok is False when the segments are (nearly) parallel or
-    when a closest point is an end point (that case is a vertex contact).
-    """
-    d1x, d1y, d1z = q1[0] - p1[0], q1[1] - p1[1], q1[2] - p1[2]
-    d2x, d2y, d2z = q2[0] - p2[0], q2[1] - p2[1], q2[2] - p2[2]
-    rx, ry, rz = p1[0] - p2[0], p1[1] - p2[1], p1[2] - p2[2]
-    a = d1x * d1x + d1y * d1y + d1z * d1z
-    e = d2x * d2x + d2y * d2y + d2z * d2z
-    b = d1x * d2x + d1y * d2y + d1z * d2z
-    c = d1x * rx + d1y * ry + d1z * rz
-    f = d2x * rx + d2y * ry + d2z * rz
-    denom = a * e - b * b
-    if denom <= parallel_tol * a * e:
-        return False, 0.0, 0.0
-    s = (b * f - c * e) / denom
-    t = (a * f - b * c) / denom
-    if s <= 0.0 or s >= 1.0 or t <= 0.0 or t >= 1.0:
-        return False, s, t
-    return True, s, t
