@@ -84,7 +84,10 @@ def plan_stages(scenario, model, allow_unstable_dt: bool | None = None) -> list[
     for st in scenario.run_stages():
         law = build_law(st.interactions, mat_index) if scenario.stages else model.law
         laws.append(law)
-        if scenario.stages and st.overridden:
+        stiffer = st.overridden and (not np.array_equal(law.kn, model.law.kn)
+                                     or not np.array_equal(law.kt, model.law.kt))
+        if scenario.stages and stiffer:
+            # only kn and kt enter the critical step
             crit = critical_time_step(model.geometry, law, body_shapes, ts.dt, ts.safety)
             if crit.critical < ts.critical:
                 if ts.auto:

@@ -374,3 +374,17 @@ def test_a_numeric_dt_above_a_stiffer_stage_is_refused(tmp_path):
     dt0 = model.time_step.dt
     plan_stages(sc, model)
     assert model.time_step.dt < dt0 / 5
+
+
+def test_cli_check_accepts_the_staged_scenarios():
+    from pathlib import Path
+
+    from click.testing import CliRunner
+
+    from dembox.cli import main
+
+    repo = Path(__file__).resolve().parents[1]
+    for name in ("small_random.toml", "small_ordered_bevel.toml"):
+        r = CliRunner().invoke(main, ["check", str(repo / "scenarios" / name)])
+        assert r.exit_code == 0, r.output
+        assert "supports" in r.output and "release_box.gate" in r.output
