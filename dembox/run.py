@@ -326,6 +326,7 @@ def run_scenario(scenario, output: Path | str | None = None, *, resume: bool = F
         attrs.update(_initial_fill_attrs(scenario))
         if reused is not None:
             attrs["reused_packing"] = reused
+            attrs.update(_fill_attrs_from_records(scenario, plan, runner.records))
         try:
             store = RunStore.create(path, scenario_text=scenario.text, scenario_hash=scenario.canonical_hash,
                                     title=scenario.title, model=groups, model_units=units, series=specs,
@@ -399,6 +400,23 @@ def _initial_fill_attrs(scenario) -> dict:
         m = measure_scenario_fill(scenario, f)
         out.update(_fill_attr_values(f"fill_{f.name}_initial", m))
     return out
+
+
+def _fill_attrs_from_records(scenario, plan, records) -> dict:
+    """The fill attributes _end_stage wrote for these finished stages (a reused packing)."""
+    attrs = {}
+    for rec in records:
+        k = rec["index"]
+        nxt = plan[k + 1].spec if k + 1 < len(plan) else None
+        for f in scenario.fills:
+            m = rec.get("fills", {}).get(f.name)
+            if m is None:
+                continue
+            walls = {w.name for w in scenario.supports if w.container == f.container}
+            if nxt is None or any(n in walls for n in nxt.remove):
+                attrs.update(_fill_attr_values(f"fill_{f.name}", m))
+                attrs[f"fill_{f.name}_stage"] = rec["name"]
+    return attrs
 
 
 def _end_stage(scenario, model, sim, runner, reason, rows, checkpoint) -> dict:

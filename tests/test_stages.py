@@ -218,9 +218,13 @@ def test_packing_is_saved_then_reused_and_a_changed_seed_is_not(tmp_path):
         if k.split("/")[0] in ("snapshots", "energy", "contacts"):
             assert a[k][-len(b[k]):].tobytes() == b[k].tobytes(), k
     assert b["snapshots/time"][0] == pytest.approx(0.02)
-    with read_run(tmp_path / "b.h5") as r:
+    with read_run(tmp_path / "b.h5") as r, read_run(tmp_path / "a.h5") as r0:
         assert r.attrs["reused_packing"] == str(tmp_path / "packings" / "p.h5")
         assert list(r.series("stages")["index"]) == [0, 1]
+        assert r.attrs["stages"] == r0.attrs["stages"]
+        fill_attrs = {k: v for k, v in r0.attrs.items() if k.startswith("fill_fill0_")}
+        assert "fill_fill0_bulk_density" in fill_attrs and fill_attrs["fill_fill0_stage"] == "fill"
+        assert {k: r.attrs[k] for k in fill_attrs} == fill_attrs
     changed = packing_doc(tmp_path, seed=4)
     run_scenario(scenario(changed), tmp_path / "c.h5", quiet=True, stream=err3)
     assert "reused" not in err3.getvalue() and "holds no state" in err3.getvalue()
