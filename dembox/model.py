@@ -110,6 +110,65 @@ def face_planes(vertices, face_offsets, face_vertex, normals) -> dict:
     return {"face_offset": face_offset, "face_edge_normal": edge_normal, "face_edge_offset": edge_offset}
 
 
+def _shape_features(s) -> dict:
+    """Body-frame features of one shape, with shape-local vertex indices."""
+    verts = np.ascontiguousarray(np.asarray(s.vertices, float).reshape(-1, 3))
+    edges = np.asarray(s.edges, np.int64).reshape(-1, 2)
+    offsets = np.asarray(s.face_offsets, np.int64)[: s.nf + 1] if s.nf else np.zeros(1, np.int64)
+    loops = np.asarray(s.face_vertices, np.int64)[offsets[0]:offsets[-1]] if s.nf else np.zeros(0, np.int64)
+    normals = np.ascontiguousarray(np.asarray(s.face_normals, float).reshape(-1, 3)[: s.nf])
+    out = {"vertices": verts, "edges": edges, "face_sizes": np.diff(offsets), "face_vertex": loops - offsets[0],
+           "normals": normals}
+    out.update(face_planes(verts, offsets - offsets[0], loops - offsets[0], normals))
+    nb = vertex_neighbours(s.nv, edges)
+    out["nbr_counts"] = np.diff(nb["vertex_nbr_start"])
+    out["nbr"] = nb["vertex_nbr"]
+    return out
+
+
+def assemble_features(body_shapes) -> dict:
+    """The concatenated feature arrays of the Geometry (vertices, edges, faces, face planes,
+    vertex neighbours; global vertex indices), from each distinct shape computed once.
+
+    Identical, bit for bit, to running face_planes and vertex_neighbours on the whole
+    concatenation (the arithmetic of a face only involves its own shape's vertices), but
+    O(number of shapes) in Python work instead of O(number of bodies x faces)."""
+    cache: dict = {}
+    per_body = []
+    for s in body_shapes:
+        key = id(s)
+        if key not in cache:
+            cache[key] = (s, _shape_features(s))       # s kept alive so that id() stays unique
+        per_body.append(cache[key][1])
+    nv = np.array([f["vertices"].shape[0] for f in per_body], np.int64)
+    vert_start = np.concatenate([[0], np.cumsum(nv)]).astype(np.int64)
+    edge_start = np.concatenate([[0], np.cumsum([f["edges"].shape[0] for f in per_body])]).astype(np.int64)
+    face_start = np.concatenate([[0], np.cumsum([f["face_sizes"].shape[0] for f in per_body])]).astype(np.int64)
+
+    def cat(name, shape, dtype, shift=False):
+        parts = [f[name] + (v0 if shift else 0) for f, v0 in zip(per_body, vert_start[:-1])]
+        parts = [p for p in parts if p.size]
+        if not parts:
+            return np.zeros(shape, dtype)
+        return np.ascontiguousarray(np.concatenate(parts).astype(dtype, copy=False))
+
+    face_sizes = cat("face_sizes", (0,), np.int64)
+    nbr_counts = cat("nbr_counts", (0,), np.int64)
+    return {
+        "vert_start": vert_start, "edge_start": edge_start, "face_start": face_start,
+        "body_vertices": cat("vertices", (0, 3), float),
+        "edges": cat("edges", (0, 2), np.int64, shift=True),
+        "face_offsets": np.concatenate([[0], np.cumsum(face_sizes)]).astype(np.int64),
+        "face_vertex": cat("face_vertex", (0,), np.int64, shift=True),
+        "body_normals": cat("normals", (0, 3), float),
+        "face_offset": cat("face_offset", (0,), float),
+        "face_edge_normal": cat("face_edge_normal", (0, 3), float),
+        "face_edge_offset": cat("face_edge_offset", (0,), float),
+        "vertex_nbr_start": np.concatenate([[0], np.cumsum(nbr_counts)]).astype(np.int64),
+        "vertex_nbr": cat("nbr", (0,), np.int64, shift=True),
+    }
+
+
 def build_law(interactions, mat_index: dict) -> Law:
     """Material x material tables of kn, en2, kt = kt_kn * kn and mu (zeros where no pair is given)."""
     nmat = len(mat_index)
@@ -194,45 +253,16 @@ def build_model(scenario, *, allow_unstable_dt: bool | None = None) -> Model:
         inv_mass = np.where(np.isfinite(mass), 1.0 / mass, 0.0)
         inv_inertia = np.where(np.isfinite(inertia), 1.0 / inertia, 0.0)
 
-    vert_start = np.zeros(nbody + 1, np.int64)
-    edge_start = np.zeros(nbody + 1, np.int64)
-    face_start = np.zeros(nbody + 1, np.int64)
-    verts, edges, normals, face_loops = [], [], [], []
-    for b, s in enumerate(body_shapes):
-        v0 = vert_start[b]
-        vert_start[b + 1] = v0 + s.nv
-        edge_start[b + 1] = edge_start[b] + s.ne
-        face_start[b + 1] = face_start[b] + s.nf
-        verts.append(np.asarray(s.vertices, float).reshape(-1, 3))
-        if s.ne:
-            edges.append(np.asarray(s.edges, np.int64).reshape(-1, 2) + v0)
-        for f in range(s.nf):
-            loop = np.asarray(s.face_vertices[s.face_offsets[f]:s.face_offsets[f + 1]], np.int64) + v0
-            face_loops.append(loop)
-        if s.nf:
-            normals.append(np.asarray(s.face_normals, float).reshape(-1, 3))
-    face_offsets = np.zeros(len(face_loops) + 1, np.int64)
-    for f, loop in enumerate(face_loops):
-        face_offsets[f + 1] = face_offsets[f] + len(loop)
-    face_vertex = (np.concatenate(face_loops).astype(np.int64) if face_loops
-                   else np.zeros(0, np.int64))
+    feats = assemble_features(body_shapes)
+    vert_start, edge_start, face_start = feats["vert_start"], feats["edge_start"], feats["face_start"]
     core_radius = np.array([float(np.max(np.linalg.norm(np.asarray(s.vertices, float).reshape(-1, 3),
                                                          axis=1))) if s.nv else 0.0
                             for s in body_shapes])
     geometry = Geometry(
         nfree=np.int64(nfree), mass=mass, inv_mass=inv_mass, inertia=inertia, inv_inertia=inv_inertia,
         radius=np.array([s.radius for s in body_shapes], float), core_radius=core_radius,
-        material=np.array(mats, np.int64), vert_start=vert_start,
-        body_vertices=np.ascontiguousarray(np.concatenate(verts) if verts else np.zeros((0, 3))),
-        edge_start=edge_start,
-        edges=np.ascontiguousarray(np.concatenate(edges) if edges else np.zeros((0, 2), np.int64)),
-        face_start=face_start, face_offsets=face_offsets, face_vertex=face_vertex,
-        body_normals=np.ascontiguousarray(np.concatenate(normals) if normals else np.zeros((0, 3))),
-        body_closed=np.array([s.nf >= 4 for s in body_shapes], np.bool_),
-        **vertex_neighbours(vert_start[-1], np.concatenate(edges) if edges else np.zeros((0, 2), np.int64)),
-        **face_planes(np.ascontiguousarray(np.concatenate(verts) if verts else np.zeros((0, 3))),
-                      face_offsets, face_vertex,
-                      np.ascontiguousarray(np.concatenate(normals) if normals else np.zeros((0, 3)))))
+        material=np.array(mats, np.int64),
+        body_closed=np.array([s.nf >= 4 for s in body_shapes], np.bool_), **feats)
 
     law = build_law(scenario.interactions, mat_index)
 
@@ -281,40 +311,68 @@ def critical_time_step(geometry: Geometry, law: Law, body_shapes, dt, safety) ->
     m_p the lightest free partner (0 for supports), l_b the body's circumradius
     and I_min,b its smallest principal moment (a contact force at distance l
     drives rotation with stiffness k l^2).  The step is stable for dt < 2 / w.
+
+    The partners of a body only matter through their *class*: a free body of
+    material m (all of them share the lightest mass of that material) or a
+    support of material m.  So the bound is evaluated for every free body
+    against every partner class present (a free class of the body's own
+    material needs a second body of it), vectorised over the bodies: O(N
+    x classes) instead of O(N^2), with the same floating-point operations, the
+    same result and the same choice among ties (the partner, then the body,
+    with the smallest index) as the pairwise definition.
     """
     nfree = int(geometry.nfree)
-    mats = geometry.material
-    free_mats = set(int(m) for m in mats[:nfree])
+    nbody = int(geometry.mass.shape[0])
+    mats = np.asarray(geometry.material, np.int64)
+    fmat = mats[:nfree]
     best = (math.inf, -1, "")
-    min_free_mass = {m: min(geometry.mass[b] for b in range(nfree) if mats[b] == m) for m in free_mats}
-    for b in range(nfree):
-        mb = geometry.mass[b]
-        ib = float(np.min(geometry.inertia[b]))
-        lb = geometry.core_radius[b] + geometry.radius[b]
-        nb = max(1, body_shapes[b].nv)
-        lever = max(1.0, mb * lb * lb / ib)
-        w2_max, k_used = 0.0, 0.0
-        for p in range(geometry.mass.shape[0]):
-            mp = mats[p]
-            if p == b:
-                continue
-            k = max(law.kn[mats[b], mp], law.kt[mats[b], mp])
-            if k <= 0.0:
-                continue
-            inv_partner = 0.0 if p >= nfree else 1.0 / min_free_mass[int(mp)]
-            w2 = nb * k * (1.0 / mb + inv_partner) * lever
-            if w2 > w2_max:
-                w2_max, k_used = w2, k
-        if w2_max <= 0.0:
-            continue
-        crit = 2.0 / math.sqrt(w2_max)
-        if crit < best[0]:
-            best = (crit, b, f"body {b}: mass {mb:.4g} kg, stiffness {k_used:.4g} N/m, "
-                             f"{nb} contact points, lever factor {lever:.3g}")
+    if nfree:
+        mb = np.asarray(geometry.mass[:nfree], float)
+        ib = np.min(np.asarray(geometry.inertia[:nfree], float), axis=1)
+        lb = np.asarray(geometry.core_radius[:nfree], float) + np.asarray(geometry.radius[:nfree], float)
+        nb = np.array([max(1, body_shapes[b].nv) for b in range(nfree)], np.int64)
+        lever = np.maximum(1.0, mb * lb * lb / ib)
+        kmax = np.maximum(law.kn, law.kt)
+        # partner classes: (material, inverse partner mass, first index, second index)
+        classes = []
+        for m in np.unique(fmat):
+            idx = np.flatnonzero(fmat == m)
+            second = int(idx[1]) if idx.size > 1 else -1
+            classes.append((int(m), 1.0 / min(geometry.mass[b] for b in idx), int(idx[0]), second))
+        smats = mats[nfree:]
+        for m in np.unique(smats):
+            classes.append((int(m), 0.0, nfree + int(np.flatnonzero(smats == m)[0]), -1))
+        nc = len(classes)
+        w2 = np.zeros((nfree, nc))
+        kc = np.zeros((nfree, nc))
+        first = np.zeros((nfree, nc), np.int64)
+        usable = np.zeros((nfree, nc), bool)
+        bodies = np.arange(nfree)
+        for c, (m, inv, i0, i1) in enumerate(classes):
+            k = kmax[fmat, m]
+            kc[:, c] = k
+            w2[:, c] = nb * k * (1.0 / mb + inv) * lever
+            first[:, c] = np.where(bodies == i0, i1, i0)     # the first partner other than b itself
+            usable[:, c] = (first[:, c] >= 0) & (k > 0.0)
+        w2 = np.where(usable, w2, 0.0)
+        # the largest w2 of each body; among equal values the partner of smallest index
+        if nc:
+            pick = np.lexsort((np.where(usable, first, nbody), -w2), axis=1)[:, 0]
+            w2_max, k_used = w2[bodies, pick], kc[bodies, pick]
+        else:
+            w2_max, k_used = np.zeros(nfree), np.zeros(nfree)
+        ok = w2_max > 0.0
+        if np.any(ok):
+            with np.errstate(divide="ignore"):
+                crit_b = np.where(ok, 2.0 / np.sqrt(np.where(ok, w2_max, 1.0)), math.inf)
+            b = int(np.argmin(crit_b))
+            best = (float(crit_b[b]), b, f"body {b}: mass {mb[b]:.4g} kg, stiffness {k_used[b]:.4g} N/m, "
+                                         f"{int(nb[b])} contact points, lever factor {lever[b]:.3g}")
     crit, limiting, detail = best
     if not math.isfinite(crit):
         # nothing can touch: the step only has to resolve free flight
         crit = math.inf
+        limiting = -1
         detail = "no contact can occur"
     auto = dt is None
     if auto:
