@@ -11,6 +11,8 @@ import click
 from . import __version__
 
 EXIT_INPUT = 2
+#: bodies of each fill listed by `dembox check` (without --all-bodies)
+_FILL_BODIES_SHOWN = 3
 
 
 def _fail(message: str, code: int = EXIT_INPUT):
@@ -88,36 +90,62 @@ def run(scenario, output, resume, overwrite, threads, quiet, allow_unstable_dt):
 
 @main.command()
 @click.argument("scenario", type=click.Path(dir_okay=False))
-def check(scenario):
+@click.option("--all-bodies", is_flag=True, help="List every body of every fill (default: the first few).")
+def check(scenario, all_bodies):
     """Validate SCENARIO and print what it would run."""
     sc = _load(scenario)
     model = _model(sc, allow_unstable_dt=True)
+    from .stages import plan_stages
+    try:
+        plan_stages(sc, model, allow_unstable_dt=True)     # dt "auto" follows the stiffest stage
+    except ValueError as exc:
+        _fail(str(exc))
     geo = model.geometry
     ts = model.time_step
     click.echo(f"scenario: {sc.source}  (format {sc.format}, sha256 {sc.canonical_hash[:12]})")
     click.echo(f"title:    {sc.title}")
     click.echo(f"bodies:   {model.nfree} free, {model.nbody - model.nfree} supports")
+    shown_per_fill = {}
     for b in range(model.nbody):
         name = model.body_names[b] or f"bodies[{b}]"
         mat = model.material_names[geo.material[b]]
         s = model.shapes[model.body_shape[b]]
         if b < model.nfree:
+            fill = sc.bodies[b].fill
+            if fill is not None and not all_bodies:
+                k = shown_per_fill.get(fill, 0)
+                shown_per_fill[fill] = k + 1
+                f = sc.fills[fill]
+                if k == _FILL_BODIES_SHOWN and f.count > _FILL_BODIES_SHOWN:
+                    click.echo(f"  ... and {f.count - _FILL_BODIES_SHOWN} more bodies of fill '{f.name}' "
+                               f"(same shape and material; --all-bodies lists them)")
+                if k >= _FILL_BODIES_SHOWN:
+                    continue
             inertia = ", ".join(f"{x:.4g}" for x in geo.inertia[b])
             click.echo(f"  [{b}] {name}: shape {model.body_shape[b]} ({s.kind}, {s.nv} vertices, {s.ne} edges, "
                        f"{s.nf} faces, r = {s.radius:g} m), {mat}, mass {geo.mass[b]:.6g} kg, "
                        f"principal inertia [{inertia}] kg m2")
         else:
             click.echo(f"  [{b}] support {name}: {s.kind}, {mat}, r = {s.radius:g} m (fixed)")
+    if sc.fills:
+        from .fills import fill_report
+        for line in fill_report(sc):
+            click.echo(line)
     click.echo("contact pairs:")
     for a, b in sc.used_pairs():
         it = sc.interaction(a, b)
         click.echo(f"  {a} / {b}: kn = {it.kn:g} N/m, en2 = {it.en2:g}, kt/kn = {it.kt_kn:g}, mu = {it.mu:g}")
+    if sc.stages:
+        from .stages import stage_report
+        for line in stage_report(sc):
+            click.echo(line)
     click.echo(f"critical time step: {ts.critical:.4e} s ({ts.detail})")
     verdict = "" if ts.auto or ts.dt <= ts.critical else "  ** ABOVE the critical step: refused unless --allow-unstable-dt"
     click.echo(f"time step used:     {ts.dt:.4e} s ({'auto: ' + str(ts.safety) + ' x critical' if ts.auto else 'given'}){verdict}")
     steps = math.ceil(sc.simulation.duration / ts.dt - 1e-9)
-    click.echo(f"duration: {sc.simulation.duration:g} s = {steps} steps; snapshots every {sc.output.snapshot_every:g} s, "
-               f"checkpoints every {sc.output.checkpoint_every:g} s -> {sc.output.file}")
+    longest = "at most " if sc.stages else ""
+    click.echo(f"duration: {longest}{sc.simulation.duration:g} s = {longest}{steps} steps; snapshots every "
+               f"{sc.output.snapshot_every:g} s, checkpoints every {sc.output.checkpoint_every:g} s -> {sc.output.file}")
 
 
 @main.command()
