@@ -177,6 +177,12 @@ def info(runfile, rebound, as_json):
             e0 = run.series("energy", rows=slice(0, 1))
             out["energy_initial_J"] = float(e0["total"][0])
             out["energy_final"] = {k: float(v[0]) for k, v in e.items() if k != "time"}
+            from .analysis.energy import final_closure
+            c = final_closure(run)
+            out["energy_closure"] = {"error_J": c["error"], "relative": c["relative"],
+                                     "reference_total_J": c["reference_total"],
+                                     "reference_time_s": c["reference_time"], "energy_scale_J": c["energy_scale"],
+                                     "segments": c["segments"], "source": c["source"]}
         if rebound:
             from .analysis.impact import first_rebound
             out["rebound"] = first_rebound(run)
@@ -198,13 +204,17 @@ def info(runfile, rebound, as_json):
     if "energy_final" in out:
         ef = out["energy_final"]
         e0 = out["energy_initial_J"]
-        err = ef["total"] - e0
+        c = out["energy_closure"]
         click.echo(f"  energy (J):  initial {e0:.6g}; now kinetic {ef['kinetic_translational'] + ef['kinetic_rotational']:.4g}, "
                    f"potential {ef['potential']:.6g}")
         diss = {k: v for k, v in ef.items() if k.startswith("dissipated")}
         click.echo("               dissipated: " + ", ".join(f"{k[11:]} {v:.4g}" for k, v in diss.items()))
-        scale = max(abs(e0), 1e-300)
-        click.echo(f"               budget closure error {err:.3g} J ({abs(err) / scale:.2e} of the initial energy)")
+        since = ("t = 0" if c["segments"] <= 1 else
+                 f"the reference at t = {c['reference_time_s']:.6g} s (the last stage start that changed "
+                 f"gravity or the contact law)")
+        approx = "" if c["source"] in ("energy_reference", "first row") else f" [older run file: {c['source']}]"
+        click.echo(f"               budget closure error {c['error_J']:.3g} J since {since}: "
+                   f"{c['relative']:.2e} of the {c['energy_scale_J']:.4g} J that flowed{approx}")
     if rebound:
         r = out.get("rebound")
         if r is None:

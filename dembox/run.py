@@ -93,7 +93,17 @@ def series_specs(model: Model) -> dict:
     for name, desc in CONTACT_COUNTS.items():
         contacts[name] = SeriesSpec((), "i8", "1", desc)
     contacts["max_overlap"] = SeriesSpec((), "f8", "m", "largest overlap of any contact")
-    return {"snapshots": snapshots, "energy": energy, "contacts": contacts, "stages": stage_series_specs()}
+    reference = {
+        "time": SeriesSpec((), "f8", "s", "simulated time at which the reference energies were evaluated"),
+        "step": SeriesSpec((), "i8", "1", "step at which the reference energies were evaluated"),
+        "first_row_step": SeriesSpec((), "i8", "1", "the /energy rows of this step and later (up to the "
+                                     "next reference) close against this reference"),
+        "stage": SeriesSpec((), "i8", "1", "index of the stage whose start (or t = 0) set the reference"),
+    }
+    for name, desc in ENERGY_TERMS.items():
+        reference[name] = SeriesSpec((), "f8", "J", desc + ", at the reference instant")
+    return {"snapshots": snapshots, "energy": energy, "contacts": contacts, "stages": stage_series_specs(),
+            "energy_reference": reference}
 
 
 def _string_list(names) -> str:
@@ -157,6 +167,15 @@ class Rows:
 
     def __init__(self):
         self.snapshots, self.energy, self.contacts, self.stages = [], [], [], []
+        self.energy_reference = []
+
+    def record_reference(self, sim: Simulation, step: int, first_row_step: int, stage: int) -> None:
+        """A new reference of the energy budget (sim.initial_energy, taken at `step`): the
+        /energy rows from first_row_step on close against it (docs/physics.md)."""
+        e = sim.initial_energy
+        row = {"time": step * sim.dt, "step": int(step), "first_row_step": int(first_row_step), "stage": int(stage)}
+        row.update({k: e[k] for k in ENERGY_TERMS})
+        self.energy_reference.append(row)
 
     def record(self, sim: Simulation) -> None:
         n = sim.model.nfree
@@ -176,7 +195,7 @@ class Rows:
     def take(self, specs: dict) -> dict:
         out = {}
         for group, rows in (("snapshots", self.snapshots), ("energy", self.energy), ("contacts", self.contacts),
-                            ("stages", self.stages)):
+                            ("stages", self.stages), ("energy_reference", self.energy_reference)):
             if group not in specs:
                 continue
             out[group] = {}
@@ -186,6 +205,7 @@ class Rows:
                 else:
                     out[group][name] = np.zeros((0,) + tuple(spec.row_shape), dtype=spec.dtype)
         self.snapshots, self.energy, self.contacts, self.stages = [], [], [], []
+        self.energy_reference = []
         return out
 
 
@@ -334,8 +354,12 @@ def run_scenario(scenario, output: Path | str | None = None, *, resume: bool = F
         except StoreError as exc:
             raise RunError(str(exc)) from exc
         rows.record(sim)
+        ref_step, ref_stage = runner.reference_start(current_begun=reused is None)
+        rows.record_reference(sim, ref_step, sim.step, ref_stage)
         if reused is not None and not runner.finished:
-            runner.begin(runner.index)      # after the first row: the row is the packing's state
+            # after the first row: the row is the packing's state
+            if runner.begin(runner.index):
+                rows.record_reference(sim, sim.step, sim.step + 1, runner.index)
         rows.stages.extend(runner.stage_row(r) for r in runner.records)
         store.commit(rows.take(specs), checkpoint(), ckpt_units, status="running")
     progress = Progress(quiet, runner.planned_total(), sched.dt, sim.step)
@@ -449,7 +473,9 @@ def _end_stage(scenario, model, sim, runner, reason, rows, checkpoint) -> dict:
     if spec.save_state:
         _save_packing(scenario, model, sim, runner, k, checkpoint)
     if k + 1 < len(runner.plan):
-        runner.begin(k + 1)
+        if runner.begin(k + 1):
+            # the row of this step was recorded with the previous stage's gravity and law
+            rows.record_reference(sim, sim.step, sim.step + 1, k + 1)
     attrs.update(runner.attrs())
     return attrs
 

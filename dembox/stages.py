@@ -197,13 +197,36 @@ class StageRunner:
             self.sim.initial_energy = self.sim.energies()
         self.index, self.start_step, self.rest_since = 0, self.sim.step, -1
 
-    def begin(self, k: int) -> None:
-        """Start stage k (k >= 1) at the current step: law, gravity, removals."""
+    def changes_energy_reference(self, k: int) -> bool:
+        """Whether stage k (k >= 1) changes gravity or the contact law: its start then
+        re-evaluates the energy terms, which become the reference of the budget."""
         p = self.plan[k]
         prev = self.plan[k - 1]
-        changed = (not np.array_equal(p.gravity, prev.gravity)
-                   or any(not np.array_equal(getattr(p.law, f), getattr(prev.law, f))
-                          for f in p.law._fields))
+        return (not np.array_equal(p.gravity, prev.gravity)
+                or any(not np.array_equal(getattr(p.law, f), getattr(prev.law, f)) for f in p.law._fields))
+
+    def reference_start(self, current_begun: bool = True) -> tuple[int, int]:
+        """(step, stage index) at which the energy reference now in force was taken: the start
+        of the latest begun stage that changed gravity or the contact law, or step 0.
+
+        current_begun=False: the current stage's start actions are still to come (a packing
+        just loaded)."""
+        last = min(self.index, len(self.plan) - 1)
+        for k in range(last, 0, -1):
+            started = k < self.index or (k == self.index and current_begun and not self.finished)
+            if started and self.changes_energy_reference(k):
+                start = self.start_step if k == self.index else next(
+                    r["start_step"] for r in self.records if r["index"] == k)
+                return int(start), k
+        return 0, 0
+
+    def begin(self, k: int) -> bool:
+        """Start stage k (k >= 1) at the current step: law, gravity, removals.
+
+        Returns True when the stage changed gravity or the contact law (the energy
+        reference is then taken again, here)."""
+        p = self.plan[k]
+        changed = self.changes_energy_reference(k)
         self._apply_law_and_gravity(p)
         if p.spec.remove or changed:
             # rebuild the lists and re-evaluate forces and accelerations with the new scene
@@ -212,6 +235,7 @@ class StageRunner:
             # the energy guard measures growth from here (potential and elastic energy changed)
             self.sim.initial_energy = self.sim.energies()
         self.index, self.start_step, self.rest_since = k, self.sim.step, -1
+        return changed
 
     def check_end(self) -> str | None:
         """Why the current stage ends at this step, or None (call after every advance)."""
