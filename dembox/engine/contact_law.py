@@ -26,7 +26,7 @@ import math
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def normal_force(fn_old, h_old, h_new, kn, en2):
     """Bilinear normal force (Eqs. 1-2); h_old = fn_old = 0 for a new contact."""
     if h_new >= h_old:
@@ -34,6 +34,6 @@ def normal_force(fn_old, h_old, h_new, kn, en2):
     return en2 * kn * h_new
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def normal_elastic_energy(h, kn, en2):
     return 0.5 * en2 * kn * h * h

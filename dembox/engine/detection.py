@@ -48,7 +48,7 @@ SIDE_EDGE_EDGE = 2
 PARALLEL_TOL = 1.0e-10  # sin^2 of the angle below which two edges count as parallel
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, inline="always", _nrt=False)
 def point_face(px, py, pz, f, geo, wv, wn):
     """Signed distance of p above face f's plane, and whether p projects inside the face."""
     fnx, fny, fnz = wn[f, 0], wn[f, 1], wn[f, 2]
@@ -72,50 +72,12 @@ def point_face(px, py, pz, f, geo, wv, wn):
     return d, True
 
 
-@njit(cache=True)
-def point_face_margin(px, py, pz, f, geo, wv, wn):
-    """Distance-like bound used to list candidates: max(|plane distance|, distance outside the polygon)."""
-    fnx, fny, fnz = wn[f, 0], wn[f, 1], wn[f, 2]
-    start = geo.face_offsets[f]
-    stop = geo.face_offsets[f + 1]
-    v0 = geo.face_vertex[start]
-    d = (px - wv[v0, 0]) * fnx + (py - wv[v0, 1]) * fny + (pz - wv[v0, 2]) * fnz
-    worst = abs(d)
-    m = stop - start
-    for k in range(start, stop):
-        a = geo.face_vertex[k]
-        c = geo.face_vertex[start + (k - start + 1) % m]
-        ex = wv[c, 0] - wv[a, 0]
-        ey = wv[c, 1] - wv[a, 1]
-        ez = wv[c, 2] - wv[a, 2]
-        mx = fny * ez - fnz * ey
-        my = fnz * ex - fnx * ez
-        mz = fnx * ey - fny * ex
-        norm = math.sqrt(mx * mx + my * my + mz * mz)
-        if norm > 0.0:
-            out = -((px - wv[a, 0]) * mx + (py - wv[a, 1]) * my + (pz - wv[a, 2]) * mz) / norm
-            if out > worst:
-                worst = out
-    return worst
-
-
-@njit(cache=True)
-def point_segment_distance(px, py, pz, a, c, wv):
-    ax, ay, az = wv[a, 0], wv[a, 1], wv[a, 2]
-    bx, by, bz = wv[c, 0], wv[c, 1], wv[c, 2]
-    t = closest_on_segment(px, py, pz, ax, ay, az, bx, by, bz)
-    qx = ax + t * (bx - ax) - px
-    qy = ay + t * (by - ay) - py
-    qz = az + t * (bz - az) - pz
-    return math.sqrt(qx * qx + qy * qy + qz * qz)
-
-
-@njit(cache=True)
-def segment_segment_distance(p1, q1, p2, q2):
-    """Distance between two segments (closest points clamped to the segments)."""
-    d1x, d1y, d1z = q1[0] - p1[0], q1[1] - p1[1], q1[2] - p1[2]
-    d2x, d2y, d2z = q2[0] - p2[0], q2[1] - p2[1], q2[2] - p2[2]
-    rx, ry, rz = p1[0] - p2[0], p1[1] - p2[1], p1[2] - p2[2]
+@njit(cache=True, _nrt=False, inline='always')
+def segment_segment_distance2(p1x, p1y, p1z, q1x, q1y, q1z, p2x, p2y, p2z, q2x, q2y, q2z):
+    """Squared distance between segments [p1, q1] and [p2, q2] (closest points clamped)."""
+    d1x, d1y, d1z = q1x - p1x, q1y - p1y, q1z - p1z
+    d2x, d2y, d2z = q2x - p2x, q2y - p2y, q2z - p2z
+    rx, ry, rz = p1x - p2x, p1y - p2y, p1z - p2z
     a = d1x * d1x + d1y * d1y + d1z * d1z
     e = d2x * d2x + d2y * d2y + d2z * d2z
     f = d2x * rx + d2y * ry + d2z * rz
@@ -132,13 +94,13 @@ def segment_segment_distance(p1, q1, p2, q2):
     elif t > 1.0:
         t = 1.0
         s = min(1.0, max(0.0, (b - c) / a)) if a > 0.0 else 0.0
-    x = p1[0] + s * d1x - p2[0] - t * d2x
-    y = p1[1] + s * d1y - p2[1] - t * d2y
-    z = p1[2] + s * d1z - p2[2] - t * d2z
-    return math.sqrt(x * x + y * y + z * z)
+    x = p1x + s * d1x - p2x - t * d2x
+    y = p1y + s * d1y - p2y - t * d2y
+    z = p1z + s * d1z - p2z - t * d2z
+    return x * x + y * y + z * z
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def closest_feature(px, py, pz, b, geo, wv, wn):
     """Closest feature of body b's whole core to the point p (all features tested).
 
@@ -175,7 +137,7 @@ def closest_feature(px, py, pz, b, geo, wv, wn):
     return ftype, feat, best, cx, cy, cz, nx, ny, nz
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, inline="always", _nrt=False)
 def _edge_distance(px, py, pz, e, geo, wv):
     a = geo.edges[e, 0]
     c = geo.edges[e, 1]
@@ -193,7 +155,7 @@ def _edge_distance(px, py, pz, e, geo, wv):
     return True, dist, qx, qy, qz, (px - qx) / dist, (py - qy) / dist, (pz - qz) / dist
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, inline="always", _nrt=False)
 def _vertex_distance(px, py, pz, v, wv):
     qx, qy, qz = wv[v, 0], wv[v, 1], wv[v, 2]
     dist = math.sqrt((px - qx) ** 2 + (py - qy) ** 2 + (pz - qz) ** 2)
@@ -202,7 +164,7 @@ def _vertex_distance(px, py, pz, v, wv):
     return True, dist, qx, qy, qz, (px - qx) / dist, (py - qy) / dist, (pz - qz) / dist
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False, inline='always')
 def closest_listed_feature_body(px, py, pz, b, feat_type, feat_index, start, stop, geo):
     """Closest of the listed candidate features of body b to the point p, in b's own frame.
 
@@ -290,7 +252,7 @@ def closest_listed_feature_body(px, py, pz, b, feat_type, feat_index, start, sto
     return ftype, feat, dist, cx, cy, cz, nx, ny, nz
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, inline="always", _nrt=False)
 def vertex_kind(ftype):
     if ftype == FEATURE_FACE:
         return KIND_VERTEX_FACE
@@ -301,7 +263,7 @@ def vertex_kind(ftype):
     return KIND_NONE
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, inline="always", _nrt=False)
 def edge_edge_contact(ea, eb, geo, wv):
     """(ok, distance, point on ea, point on eb) for strictly interior, non-parallel closest points."""
     a0 = geo.edges[ea, 0]

@@ -8,7 +8,7 @@ import math
 from numba import njit
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, inline="always", _nrt=False)
 def quat_multiply(aw, ax, ay, az, bw, bx, by, bz):
     """Hamilton product a * b (paper, Eq. 12)."""
     return (aw * bw - ax * bx - ay * by - az * bz,
@@ -17,7 +17,7 @@ def quat_multiply(aw, ax, ay, az, bw, bx, by, bz):
             aw * bz + bw * az + ax * by - ay * bx)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def quat_to_matrix_into(q, out):
     """Rotation matrix (world = R @ body) of the unit quaternion q, written into out (3x3)."""
     w, x, y, z = q[0], q[1], q[2], q[3]
@@ -32,12 +32,12 @@ def quat_to_matrix_into(q, out):
     out[2, 2] = 1.0 - 2.0 * (x * x + y * y)
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, inline="always", _nrt=False)
 def cross(ax, ay, az, bx, by, bz):
     return (ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx)
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, inline="always", _nrt=False)
 def closest_on_segment(px, py, pz, ax, ay, az, bx, by, bz):
     """Parameter t in [0, 1] of the point of segment [a, b] closest to p."""
     ex, ey, ez = bx - ax, by - ay, bz - az

@@ -17,7 +17,7 @@ momentum of colliding bodies exact to rounding, which the paper's update of w
 itself does not.
 
 Parallel and deterministic: bodies and contact groups are processed with
-numba.prange, each writing only its own slots; the forces on a body are summed
+numba.prange (in fixed chunks), each writing only its own slots; the forces on a body are summed
 over its contact groups in a fixed order (the body's group list), so results
 do not depend on the number of threads.
 """
@@ -44,7 +44,7 @@ E_DISS_FRICTION_BS = 3
 N_ENERGY_ACC = 4
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False, inline='always')
 def advanced_quat(q, w, wd, dt):
     """q + q' dt + q'' dt^2 / 2, normalised (Eqs. 9-11), with world w and w'."""
     a0, a1, a2, a3 = quat_multiply(0.0, w[0], w[1], w[2], q[0], q[1], q[2], q[3])
@@ -60,7 +60,7 @@ def advanced_quat(q, w, wd, dt):
     return n0 * inv, n1 * inv, n2 * inv, n3 * inv
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False, inline='always')
 def _body_geometry(geo, st, b):
     quat_to_matrix_into(st.quat[b], st.rot[b])
     R = st.rot[b]
@@ -74,14 +74,21 @@ def _body_geometry(geo, st, b):
             st.world_normals[f, k] = R[k, 0] * x + R[k, 1] * y + R[k, 2] * z
 
 
-@njit(cache=True, parallel=True)
-def update_world_geometry(geo, st, first, last):
-    """Rotation matrices, world vertices and face normals of bodies first..last-1."""
-    for b in prange(first, last):
+@njit(cache=True, _nrt=False)
+def _geometry_range(geo, st, start, stop):
+    for b in range(start, stop):
         _body_geometry(geo, st, b)
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True, _nrt=False)
+def update_world_geometry(geo, st, first, last):
+    """Rotation matrices, world vertices and face normals of bodies first..last-1."""
+    n = last - first
+    for k in prange(n_chunks(n)):
+        _geometry_range(geo, st, first + k * CHUNK, first + min(n, (k + 1) * CHUNK))
+
+
+@njit(cache=True, _nrt=False, inline='always')
 def angular_velocity_from_momentum(geo, st, b, lx, ly, lz):
     """w = R I*^-1 R^T L for body b (world frame)."""
     R = st.rot[b]
@@ -93,7 +100,7 @@ def angular_velocity_from_momentum(geo, st, b, lx, ly, lz):
             R[2, 0] * bx + R[2, 1] * by + R[2, 2] * bz)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False, inline='always')
 def euler_angular_acceleration(geo, st, b):
     """w' (world) from Euler's equations in the body frame (Eq. 13), with st.angvel and st.torque."""
     R = st.rot[b]
@@ -114,25 +121,46 @@ def euler_angular_acceleration(geo, st, b):
     st.angacc[b, 2] = R[2, 0] * d1 + R[2, 1] * d2 + R[2, 2] * d3
 
 
-# Note: inside numba prange loops, writes through a namedtuple's array attribute
-# (st.vel[b] = ...) are lost (numba 0.60-0.68); the loop bodies are therefore
-# separate functions that receive the tuples.
+# How the kernels are laid out (numba 0.60-0.68 pitfalls):
+# * inside prange loops, writes through a namedtuple's array attribute
+#   (st.vel[b] = ...) are lost, also when the writing function is inlined into
+#   the loop body;
+# * a call that passes the namedtuples to a function that is not inlined costs
+#   hundreds of register/stack moves (every array is several words) and, with
+#   reference counting, an atomic incref/decref per array.
+# So each kernel splits its items into fixed chunks of CHUNK; the prange loop
+# calls one (not inlined) range function per chunk, in which the per-item
+# function is inlined.  Items are independent, so the chunking does not change
+# any result.  The kernels allocate nothing and run without reference counting
+# (_nrt=False).  parallel=False runs the same range function over all items on
+# the calling thread (small scenes: no thread start-up cost).
 
-@njit(cache=True, parallel=True)
-def drift(geo, st, dt):
+CHUNK = 64
+
+
+@njit(cache=True, _nrt=False, inline='always')
+def n_chunks(n):
+    return (n + CHUNK - 1) // CHUNK
+
+
+@njit(cache=True, _nrt=False)
+def _drift_range(geo, st, dt, start, stop):
+    for b in range(start, stop):
+        _drift_body(geo, st, b, dt)
+
+
+@njit(cache=True, parallel=True, _nrt=False)
+def drift(geo, st, dt, parallel):
     """Steps 1-3, then the world geometry and the mean angular velocity of the step."""
-    for b in prange(geo.nfree):
-        _drift_body(geo, st, b, dt)
+    n = geo.nfree
+    if parallel:
+        for k in prange(n_chunks(n)):
+            _drift_range(geo, st, dt, k * CHUNK, min(n, (k + 1) * CHUNK))
+    else:
+        _drift_range(geo, st, dt, 0, n)
 
 
-@njit(cache=True)
-def drift_serial(geo, st, dt):
-    """Serial twin of drift (small scenes: no thread start-up cost)."""
-    for b in range(geo.nfree):
-        _drift_body(geo, st, b, dt)
-
-
-@njit(cache=True)
+@njit(cache=True, _nrt=False, inline='always')
 def _drift_body(geo, st, b, dt):
     for k in range(3):
         st.vel[b, k] += 0.5 * dt * st.acc[b, k]
@@ -152,7 +180,7 @@ def _drift_body(geo, st, b, dt):
     st.angvel_half[b, 2] = wz
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False, inline='always')
 def _open_group(c, g, law, geo):
     """The group's contact opened: its remaining elastic energy counts as dissipated."""
     if c.kind[g] != KIND_NONE:
@@ -170,7 +198,7 @@ def _open_group(c, g, law, geo):
         c.force[g, k] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False, inline='always')
 def edge_group_contact(c, g, geo, wv):
     """Edge-edge group g now: (kind, overlap, point, normal), kind 0 when apart."""
     ri = geo.radius[c.body_i[g]]
@@ -185,7 +213,7 @@ def edge_group_contact(c, g, geo, wv):
             0.5 * ((az - ri * nz) + (bz + rj * nz)), nx, ny, nz)
 
 
-@njit(cache=True, inline='always')
+@njit(cache=True, inline="always", _nrt=False)
 def _in_vertex_region(v, px, py, pz, geo, wv):
     """True when p lies in the Voronoi region of the convex core's vertex v:
     (p - v) . (u - v) <= 0 for every vertex u joined to v by an edge."""
@@ -197,7 +225,7 @@ def _in_vertex_region(v, px, py, pz, geo, wv):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False, inline='always')
 def vertex_group_contact(c, feats, g, geo, wv, wn, pos, rot):
     """Vertex group g now: (kind, overlap, point, normal), kind 0 when apart."""
     i = c.body_i[g]
@@ -245,21 +273,24 @@ def vertex_group_contact(c, feats, g, geo, wv, wn, pos, rot):
             -nx, -ny, -nz)
 
 
-@njit(cache=True, parallel=True)
-def evaluate_contacts(geo, law, st, c, feats, dt):
+@njit(cache=True, _nrt=False)
+def _evaluate_range(geo, law, st, c, feats, dt, start, stop):
+    for g in range(start, stop):
+        _evaluate_group(geo, law, st, c, feats, dt, g)
+
+
+@njit(cache=True, parallel=True, _nrt=False)
+def evaluate_contacts(geo, law, st, c, feats, dt, parallel):
     """Contact geometry and forces of every group (Eqs. 1-4), history updated in place."""
-    for g in prange(c.body_i.shape[0]):
-        _evaluate_group(geo, law, st, c, feats, dt, g)
+    n = c.body_i.shape[0]
+    if parallel:
+        for k in prange(n_chunks(n)):
+            _evaluate_range(geo, law, st, c, feats, dt, k * CHUNK, min(n, (k + 1) * CHUNK))
+    else:
+        _evaluate_range(geo, law, st, c, feats, dt, 0, n)
 
 
-@njit(cache=True)
-def evaluate_contacts_serial(geo, law, st, c, feats, dt):
-    """Serial twin of evaluate_contacts (small scenes: no thread start-up cost)."""
-    for g in range(c.body_i.shape[0]):
-        _evaluate_group(geo, law, st, c, feats, dt, g)
-
-
-@njit(cache=True)
+@njit(cache=True, _nrt=False, inline='always')
 def _evaluate_group(geo, law, st, c, feats, dt, g):
     if c.side[g] == SIDE_EDGE_EDGE:
         kind, h, px, py, pz, nx, ny, nz = edge_group_contact(c, g, geo, st.world_vertices)
@@ -340,21 +371,24 @@ def _evaluate_group(geo, law, st, c, feats, dt, g):
     c.force[g, 2] = fn * nz + fz
 
 
-@njit(cache=True, parallel=True)
-def accumulate_forces(geo, st, c, body_start, body_groups):
+@njit(cache=True, _nrt=False)
+def _accumulate_range(geo, st, c, body_start, body_groups, start, stop):
+    for b in range(start, stop):
+        _accumulate_body(geo, st, c, body_start, body_groups, b)
+
+
+@njit(cache=True, parallel=True, _nrt=False)
+def accumulate_forces(geo, st, c, body_start, body_groups, parallel):
     """Force and torque on every free body, summed over its groups in list order."""
-    for b in prange(geo.nfree):
-        _accumulate_body(geo, st, c, body_start, body_groups, b)
+    n = geo.nfree
+    if parallel:
+        for k in prange(n_chunks(n)):
+            _accumulate_range(geo, st, c, body_start, body_groups, k * CHUNK, min(n, (k + 1) * CHUNK))
+    else:
+        _accumulate_range(geo, st, c, body_start, body_groups, 0, n)
 
 
-@njit(cache=True)
-def accumulate_forces_serial(geo, st, c, body_start, body_groups):
-    """Serial twin of accumulate_forces (small scenes: no thread start-up cost)."""
-    for b in range(geo.nfree):
-        _accumulate_body(geo, st, c, body_start, body_groups, b)
-
-
-@njit(cache=True)
+@njit(cache=True, _nrt=False, inline='always')
 def _accumulate_body(geo, st, c, body_start, body_groups, b):
     fx = fy = fz = 0.0
     mx = my = mz = 0.0
@@ -383,21 +417,24 @@ def _accumulate_body(geo, st, c, body_start, body_groups, b):
     st.torque[b, 2] = mz
 
 
-@njit(cache=True, parallel=True)
-def kick(geo, st, gravity, dt, half, flags):
+@njit(cache=True, _nrt=False)
+def _kick_range(geo, st, gravity, dt, half, flags, start, stop):
+    for b in range(start, stop):
+        _kick_body(geo, st, gravity, dt, half, flags, b)
+
+
+@njit(cache=True, parallel=True, _nrt=False)
+def kick(geo, st, gravity, dt, half, flags, parallel):
     """Step 5 (half=True), or the start-up evaluation (half=False); flags[b] = 1 if not finite."""
-    for b in prange(geo.nfree):
-        _kick_body(geo, st, gravity, dt, half, flags, b)
+    n = geo.nfree
+    if parallel:
+        for k in prange(n_chunks(n)):
+            _kick_range(geo, st, gravity, dt, half, flags, k * CHUNK, min(n, (k + 1) * CHUNK))
+    else:
+        _kick_range(geo, st, gravity, dt, half, flags, 0, n)
 
 
-@njit(cache=True)
-def kick_serial(geo, st, gravity, dt, half, flags):
-    """Serial twin of kick (small scenes: no thread start-up cost)."""
-    for b in range(geo.nfree):
-        _kick_body(geo, st, gravity, dt, half, flags, b)
-
-
-@njit(cache=True)
+@njit(cache=True, _nrt=False, inline='always')
 def _kick_body(geo, st, gravity, dt, half, flags, b):
     im = geo.inv_mass[b]
     for k in range(3):
@@ -418,23 +455,26 @@ def _kick_body(geo, st, gravity, dt, half, flags, b):
     flags[b] = 0 if ok else 1
 
 
-@njit(cache=True, parallel=True)
-def displacement_since_rebuild(geo, st, ref_pos, ref_quat, dt, out):
+@njit(cache=True, _nrt=False)
+def _displacement_range(geo, st, ref_pos, ref_quat, dt, out, start, stop):
+    for b in range(start, stop):
+        out[b] = _displacement_body(geo, st, ref_pos, ref_quat, dt, b)
+
+
+@njit(cache=True, parallel=True, _nrt=False)
+def displacement_since_rebuild(geo, st, ref_pos, ref_quat, dt, out, parallel):
     """Bound, for every free body, on how far any of its points will be from where it
     was at the last rebuild after the next drift: translation plus the sweep of the
     core by the rotation (2 R sin(theta / 2))."""
-    for b in prange(geo.nfree):
-        out[b] = _displacement_body(geo, st, ref_pos, ref_quat, dt, b)
+    n = geo.nfree
+    if parallel:
+        for k in prange(n_chunks(n)):
+            _displacement_range(geo, st, ref_pos, ref_quat, dt, out, k * CHUNK, min(n, (k + 1) * CHUNK))
+    else:
+        _displacement_range(geo, st, ref_pos, ref_quat, dt, out, 0, n)
 
 
-@njit(cache=True)
-def displacement_since_rebuild_serial(geo, st, ref_pos, ref_quat, dt, out):
-    """Serial twin of displacement_since_rebuild (small scenes: no thread start-up cost)."""
-    for b in range(geo.nfree):
-        out[b] = _displacement_body(geo, st, ref_pos, ref_quat, dt, b)
-
-
-@njit(cache=True)
+@njit(cache=True, _nrt=False, inline='always')
 def _displacement_body(geo, st, ref_pos, ref_quat, dt, b):
     d2 = 0.0
     for k in range(3):
@@ -446,7 +486,7 @@ def _displacement_body(geo, st, ref_pos, ref_quat, dt, b):
     return math.sqrt(d2) + 2.0 * geo.core_radius[b] * sin_half
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def advance(geo, law, st, c, feats, body_start, body_groups, ref_pos, ref_quat, gravity, dt, skin,
             n_steps, counts, flags, moved, parallel):
     """Run up to n_steps steps; counts[0] is the step counter.
@@ -461,33 +501,24 @@ def advance(geo, law, st, c, feats, body_start, body_groups, ref_pos, ref_quat, 
     nfree = geo.nfree
     limit = 0.5 * skin
     for s in range(n_steps):
-        if parallel:
-            drift(geo, st, dt)
-            evaluate_contacts(geo, law, st, c, feats, dt)
-            accumulate_forces(geo, st, c, body_start, body_groups)
-            kick(geo, st, gravity, dt, True, flags)
-        else:
-            drift_serial(geo, st, dt)
-            evaluate_contacts_serial(geo, law, st, c, feats, dt)
-            accumulate_forces_serial(geo, st, c, body_start, body_groups)
-            kick_serial(geo, st, gravity, dt, True, flags)
+        drift(geo, st, dt, parallel)
+        evaluate_contacts(geo, law, st, c, feats, dt, parallel)
+        accumulate_forces(geo, st, c, body_start, body_groups, parallel)
+        kick(geo, st, gravity, dt, True, flags, parallel)
         counts[0] += 1
         for b in range(nfree):
             if flags[b] != 0:
                 return STATUS_NONFINITE, s + 1
-        if parallel:
-            displacement_since_rebuild(geo, st, ref_pos, ref_quat, dt, moved)
-        else:
-            displacement_since_rebuild_serial(geo, st, ref_pos, ref_quat, dt, moved)
+        displacement_since_rebuild(geo, st, ref_pos, ref_quat, dt, moved, parallel)
         for b in range(nfree):
             if moved[b] > limit:
                 return STATUS_REBUILD, s + 1
     return STATUS_OK, n_steps
 
 
-@njit(cache=True)
-def initial_forces(geo, law, st, c, feats, body_start, body_groups, gravity, flags):
+@njit(cache=True, _nrt=False)
+def initial_forces(geo, law, st, c, feats, body_start, body_groups, gravity, flags, parallel):
     """Contacts, forces and accelerations at t = 0 (contacts start with no history)."""
-    evaluate_contacts(geo, law, st, c, feats, 0.0)
-    accumulate_forces(geo, st, c, body_start, body_groups)
-    kick(geo, st, gravity, 0.0, False, flags)
+    evaluate_contacts(geo, law, st, c, feats, 0.0, parallel)
+    accumulate_forces(geo, st, c, body_start, body_groups, parallel)
+    kick(geo, st, gravity, 0.0, False, flags, parallel)

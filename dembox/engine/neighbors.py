@@ -25,21 +25,22 @@ from numba import njit, prange
 
 from .detection import (FEATURE_EDGE, FEATURE_FACE, FEATURE_VERTEX, SIDE_EDGE_EDGE,
                         SIDE_VERTEX_OF_I, SIDE_VERTEX_OF_J, closest_feature,
-                        point_face_margin, point_segment_distance, segment_segment_distance)
+                        segment_segment_distance2)
 from .geometry import closest_on_segment
 
 CELL_BITS = 21
 CELL_OFFSET = 1 << (CELL_BITS - 1)
 CELL_MASK = (1 << CELL_BITS) - 1
+PAIR_CHUNK = 16   # body pairs per parallel task (see loop.py for why chunks)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False, inline='always')
 def _cell_key(cx, cy, cz):
     return (((cx + CELL_OFFSET) & CELL_MASK) << (2 * CELL_BITS)) | \
         (((cy + CELL_OFFSET) & CELL_MASK) << CELL_BITS) | ((cz + CELL_OFFSET) & CELL_MASK)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False, inline='always')
 def _lower_bound(sorted_keys, key):
     lo = 0
     hi = sorted_keys.shape[0]
@@ -52,7 +53,7 @@ def _lower_bound(sorted_keys, key):
     return lo
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False, inline='always')
 def _support_near(i, j, geo, pos, wv, wn, skin):
     res = closest_feature(pos[i, 0], pos[i, 1], pos[i, 2], j, geo, wv, wn)
     reach = geo.core_radius[i] + geo.radius[i] + geo.radius[j] + skin
@@ -138,45 +139,108 @@ def body_pairs(geo, pos, wv, wn, skin, active):
     return pair_i, pair_j
 
 
-@njit(cache=True)
-def _segment_reaches(b_other, a, c, wv, pos, reach):
-    px, py, pz = pos[b_other, 0], pos[b_other, 1], pos[b_other, 2]
-    ax, ay, az = wv[a, 0], wv[a, 1], wv[a, 2]
-    bx, by, bz = wv[c, 0], wv[c, 1], wv[c, 2]
-    t = closest_on_segment(px, py, pz, ax, ay, az, bx, by, bz)
-    qx = ax + t * (bx - ax) - px
-    qy = ay + t * (by - ay) - py
-    qz = az + t * (bz - az) - pz
-    return qx * qx + qy * qy + qz * qz <= reach * reach
+@njit(cache=True, _nrt=False, inline='always')
+def _core_box(b, geo):
+    """Body-frame bounding box of body b's core: (lo x, y, z, hi x, y, z)."""
+    bv = geo.body_vertices
+    v0 = geo.vert_start[b]
+    lx, ly, lz = bv[v0, 0], bv[v0, 1], bv[v0, 2]
+    hx, hy, hz = lx, ly, lz
+    for v in range(v0 + 1, geo.vert_start[b + 1]):
+        lx = min(lx, bv[v, 0])
+        ly = min(ly, bv[v, 1])
+        lz = min(lz, bv[v, 2])
+        hx = max(hx, bv[v, 0])
+        hy = max(hy, bv[v, 1])
+        hz = max(hz, bv[v, 2])
+    return lx, ly, lz, hx, hy, hz
 
 
-@njit(cache=True)
-def _vertex_groups(src, dst, k_offset, side, i, j, geo, pos, wv, wn, reach, write,
+@njit(cache=True, _nrt=False, inline='always')
+def _to_body(px, py, pz, b, pos, rot):
+    """World point p in body b's frame: R_b^T (p - x_b)."""
+    dx, dy, dz = px - pos[b, 0], py - pos[b, 1], pz - pos[b, 2]
+    return (rot[b, 0, 0] * dx + rot[b, 1, 0] * dy + rot[b, 2, 0] * dz,
+            rot[b, 0, 1] * dx + rot[b, 1, 1] * dy + rot[b, 2, 1] * dz,
+            rot[b, 0, 2] * dx + rot[b, 1, 2] * dy + rot[b, 2, 2] * dz)
+
+
+@njit(cache=True, _nrt=False, inline='always')
+def _box_gap2(x, y, z, lx, ly, lz, hx, hy, hz):
+    """Squared distance from a point to a box (0 inside): a lower bound of the distance
+    to any convex core that the box bounds."""
+    gx = max(lx - x, 0.0, x - hx)
+    gy = max(ly - y, 0.0, y - hy)
+    gz = max(lz - z, 0.0, z - hz)
+    return gx * gx + gy * gy + gz * gz
+
+
+@njit(cache=True, _nrt=False, inline='always')
+def _edge_in(e, dst, geo, wv, pos, rot):
+    """End points of edge e (of any body) in body dst's frame."""
+    a = geo.edges[e, 0]
+    c = geo.edges[e, 1]
+    ax, ay, az = _to_body(wv[a, 0], wv[a, 1], wv[a, 2], dst, pos, rot)
+    cx, cy, cz = _to_body(wv[c, 0], wv[c, 1], wv[c, 2], dst, pos, rot)
+    return ax, ay, az, cx, cy, cz
+
+
+@njit(cache=True, _nrt=False, inline='always')
+def _boxes_apart(ax, ay, az, cx, cy, cz, lx, ly, lz, hx, hy, hz, reach):
+    """True when the bounding box of segment [a, c] is more than reach from the box
+    [l, h] on some axis: the segment is then farther than reach from anything in the box."""
+    return (min(ax, cx) > hx + reach or max(ax, cx) < lx - reach
+            or min(ay, cy) > hy + reach or max(ay, cy) < ly - reach
+            or min(az, cz) > hz + reach or max(az, cz) < lz - reach)
+
+
+@njit(cache=True, _nrt=False, inline='always')
+def _vertex_groups(src, dst, k_offset, side, i, j, geo, pos, rot, wv, reach, write,
                    g, f, g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type, f_index):
-    """Groups of the vertices of body src against body dst; returns the new (g, f)."""
-    far = geo.core_radius[dst] + reach
+    """Groups of the vertices of body src against body dst; returns the new (g, f).
+
+    Works in dst's frame, where its features are fixed: a vertex farther than
+    reach from dst's core box is skipped at once; for the others the faces
+    (plane distance and distance outside the polygon), edges and vertices of
+    dst within reach are listed."""
+    bv = geo.body_vertices
+    lx, ly, lz, hx, hy, hz = _core_box(dst, geo)
+    reach2 = reach * reach
     for k in range(geo.vert_start[src + 1] - geo.vert_start[src]):
         v = geo.vert_start[src] + k
-        px, py, pz = wv[v, 0], wv[v, 1], wv[v, 2]
-        dx, dy, dz = px - pos[dst, 0], py - pos[dst, 1], pz - pos[dst, 2]
-        if dx * dx + dy * dy + dz * dz > far * far:
+        px, py, pz = _to_body(wv[v, 0], wv[v, 1], wv[v, 2], dst, pos, rot)
+        if _box_gap2(px, py, pz, lx, ly, lz, hx, hy, hz) >= reach2:
             continue
         f0 = f
         for face in range(geo.face_start[dst], geo.face_start[dst + 1]):
-            if point_face_margin(px, py, pz, face, geo, wv, wn) < reach:
+            margin = abs(px * geo.body_normals[face, 0] + py * geo.body_normals[face, 1]
+                         + pz * geo.body_normals[face, 2] - geo.face_offset[face])
+            if margin >= reach:
+                continue
+            for e in range(geo.face_offsets[face], geo.face_offsets[face + 1]):
+                out = geo.face_edge_offset[e] - (px * geo.face_edge_normal[e, 0] + py * geo.face_edge_normal[e, 1]
+                                                 + pz * geo.face_edge_normal[e, 2])
+                margin = max(margin, out)
+            if margin < reach:
                 if write:
                     f_type[f] = FEATURE_FACE
                     f_index[f] = face
                 f += 1
         for e in range(geo.edge_start[dst], geo.edge_start[dst + 1]):
-            if point_segment_distance(px, py, pz, geo.edges[e, 0], geo.edges[e, 1], wv) < reach:
+            a = geo.edges[e, 0]
+            c = geo.edges[e, 1]
+            t = closest_on_segment(px, py, pz, bv[a, 0], bv[a, 1], bv[a, 2], bv[c, 0], bv[c, 1], bv[c, 2])
+            qx = bv[a, 0] + t * (bv[c, 0] - bv[a, 0]) - px
+            qy = bv[a, 1] + t * (bv[c, 1] - bv[a, 1]) - py
+            qz = bv[a, 2] + t * (bv[c, 2] - bv[a, 2]) - pz
+            if qx * qx + qy * qy + qz * qz < reach2:
                 if write:
                     f_type[f] = FEATURE_EDGE
                     f_index[f] = e
                 f += 1
         for w in range(geo.vert_start[dst], geo.vert_start[dst + 1]):
-            qx, qy, qz = wv[w, 0] - px, wv[w, 1] - py, wv[w, 2] - pz
-            if qx * qx + qy * qy + qz * qz < reach * reach:
+            qx, qy, qz = bv[w, 0] - px, bv[w, 1] - py, bv[w, 2] - pz
+            if qx * qx + qy * qy + qz * qz < reach2:
                 if write:
                     f_type[f] = FEATURE_VERTEX
                     f_index[f] = w
@@ -195,35 +259,60 @@ def _vertex_groups(src, dst, k_offset, side, i, j, geo, pos, wv, wn, reach, writ
     return g, f
 
 
-@njit(cache=True)
-def pair_groups(i, j, geo, pos, wv, wn, skin, write, g, f,
+@njit(cache=True, _nrt=False, inline='always')
+def pair_groups(i, j, geo, pos, rot, wv, skin, write, g, f,
                 g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type, f_index):
     """Count (write=False) or write the contact groups of the pair (i, j); returns the new (g, f)."""
     reach = geo.radius[i] + geo.radius[j] + skin
     nvi = geo.vert_start[i + 1] - geo.vert_start[i]
     nvj = geo.vert_start[j + 1] - geo.vert_start[j]
     nej = geo.edge_start[j + 1] - geo.edge_start[j]
-    g, f = _vertex_groups(i, j, 0, SIDE_VERTEX_OF_I, i, j, geo, pos, wv, wn, reach, write,
+    g, f = _vertex_groups(i, j, 0, SIDE_VERTEX_OF_I, i, j, geo, pos, rot, wv, reach, write,
                           g, f, g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type, f_index)
-    g, f = _vertex_groups(j, i, nvi, SIDE_VERTEX_OF_J, i, j, geo, pos, wv, wn, reach, write,
+    g, f = _vertex_groups(j, i, nvi, SIDE_VERTEX_OF_J, i, j, geo, pos, rot, wv, reach, write,
                           g, f, g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type, f_index)
-    far_j = geo.core_radius[j] + reach
-    far_i = geo.core_radius[i] + reach
+    # Edge-edge groups, in j's frame (where j's edges are fixed): an edge of i is
+    # tried only if it comes within reach of j's core box, an edge of j only if it
+    # comes within reach of i's core box (a bit mask when j has at most 64 edges)
+    # and of the edge of i's bounding box.
+    ilx, ily, ilz, ihx, ihy, ihz = _core_box(i, geo)
+    jlx, jly, jlz, jhx, jhy, jhz = _core_box(j, geo)
+    bv = geo.body_vertices
+    ej0 = geo.edge_start[j]
+    use_mask = nej <= 64
+    mask = 0
+    if use_mask:
+        for eb in range(ej0, geo.edge_start[j + 1]):
+            bax, bay, baz, bcx, bcy, bcz = _edge_in(eb, i, geo, wv, pos, rot)
+            if not _boxes_apart(bax, bay, baz, bcx, bcy, bcz, ilx, ily, ilz, ihx, ihy, ihz, reach):
+                mask |= 1 << (eb - ej0)
+        if mask == 0:
+            return g, f
+    reach2 = reach * reach
     for ea in range(geo.edge_start[i], geo.edge_start[i + 1]):
-        a0 = geo.edges[ea, 0]
-        a1 = geo.edges[ea, 1]
-        if not _segment_reaches(j, a0, a1, wv, pos, far_j):
+        ax, ay, az, cx, cy, cz = _edge_in(ea, j, geo, wv, pos, rot)
+        if _boxes_apart(ax, ay, az, cx, cy, cz, jlx, jly, jlz, jhx, jhy, jhz, reach):
             continue
-        for eb in range(geo.edge_start[j], geo.edge_start[j + 1]):
+        for eb in range(ej0, geo.edge_start[j + 1]):
+            if use_mask:
+                if (mask >> (eb - ej0)) & 1 == 0:
+                    continue
+            else:
+                bax, bay, baz, bcx, bcy, bcz = _edge_in(eb, i, geo, wv, pos, rot)
+                if _boxes_apart(bax, bay, baz, bcx, bcy, bcz, ilx, ily, ilz, ihx, ihy, ihz, reach):
+                    continue
             b0 = geo.edges[eb, 0]
             b1 = geo.edges[eb, 1]
-            if not _segment_reaches(i, b0, b1, wv, pos, far_i):
+            b0x, b0y, b0z = bv[b0, 0], bv[b0, 1], bv[b0, 2]
+            b1x, b1y, b1z = bv[b1, 0], bv[b1, 1], bv[b1, 2]
+            if _boxes_apart(ax, ay, az, cx, cy, cz, min(b0x, b1x), min(b0y, b1y), min(b0z, b1z),
+                            max(b0x, b1x), max(b0y, b1y), max(b0z, b1z), reach):
                 continue
-            if segment_segment_distance(wv[a0], wv[a1], wv[b0], wv[b1]) < reach:
+            if segment_segment_distance2(ax, ay, az, cx, cy, cz, b0x, b0y, b0z, b1x, b1y, b1z) < reach2:
                 if write:
                     g_i[g] = i
                     g_j[g] = j
-                    g_key[g] = nvi + nvj + (ea - geo.edge_start[i]) * nej + (eb - geo.edge_start[j])
+                    g_key[g] = nvi + nvj + (ea - geo.edge_start[i]) * nej + (eb - ej0)
                     g_side[g] = SIDE_EDGE_EDGE
                     g_vertex[g] = ea
                     g_other[g] = eb
@@ -233,39 +322,51 @@ def pair_groups(i, j, geo, pos, wv, wn, skin, write, g, f,
     return g, f
 
 
-@njit(cache=True, parallel=True)
-def build_groups(geo, pos, wv, wn, skin, pair_i, pair_j):
-    """All contact groups of the listed body pairs, sorted by (i, j, key)."""
+@njit(cache=True, _nrt=False)
+def _groups_range(geo, pos, rot, wv, skin, pair_i, pair_j, start, stop, write, g_off, f_off, ng, nf,
+                  g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type, f_index):
+    for p in range(start, stop):
+        g0 = g_off[p] if write else 0
+        f0 = f_off[p] if write else 0
+        g, f = pair_groups(pair_i[p], pair_j[p], geo, pos, rot, wv, skin, write, g0, f0,
+                           g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type, f_index)
+        if not write:
+            ng[p] = g
+            nf[p] = f
+
+
+@njit(cache=True, parallel=True, _nrt=False)
+def _pair_groups_all(geo, pos, rot, wv, skin, pair_i, pair_j, write, g_off, f_off, ng, nf,
+                     g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type, f_index):
+    n = pair_i.shape[0]
+    for k in prange((n + PAIR_CHUNK - 1) // PAIR_CHUNK):
+        _groups_range(geo, pos, rot, wv, skin, pair_i, pair_j, k * PAIR_CHUNK, min(n, (k + 1) * PAIR_CHUNK),
+                      write, g_off, f_off, ng, nf,
+                      g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type, f_index)
+
+
+def build_groups(geo, pos, rot, wv, skin, pair_i, pair_j):
+    """All contact groups of the listed body pairs, sorted by (i, j, key).
+
+    Two passes over the pairs (count, then write at the counted offsets); the
+    kernels run without reference counting (they allocate nothing)."""
     npairs = pair_i.shape[0]
     ng = np.zeros(npairs, np.int64)
     nf = np.zeros(npairs, np.int64)
-    dummy_i = np.empty(0, np.int64)
-    for p in prange(npairs):
-        g, f = pair_groups(pair_i[p], pair_j[p], geo, pos, wv, wn, skin, False, 0, 0,
-                           dummy_i, dummy_i, dummy_i, dummy_i, dummy_i, dummy_i, dummy_i, dummy_i,
-                           dummy_i, dummy_i)
-        ng[p] = g
-        nf[p] = f
+    dummy = np.empty(0, np.int64)
+    _pair_groups_all(geo, pos, rot, wv, skin, pair_i, pair_j, False, dummy, dummy, ng, nf,
+                     dummy, dummy, dummy, dummy, dummy, dummy, dummy, dummy, dummy, dummy)
     g_off = np.zeros(npairs + 1, np.int64)
     f_off = np.zeros(npairs + 1, np.int64)
-    for p in range(npairs):
-        g_off[p + 1] = g_off[p] + ng[p]
-        f_off[p + 1] = f_off[p] + nf[p]
-    G = g_off[npairs]
-    F = f_off[npairs]
-    g_i = np.empty(G, np.int64)
-    g_j = np.empty(G, np.int64)
-    g_key = np.empty(G, np.int64)
-    g_side = np.empty(G, np.int64)
-    g_vertex = np.empty(G, np.int64)
-    g_other = np.empty(G, np.int64)
-    g_fs = np.empty(G, np.int64)
-    g_fe = np.empty(G, np.int64)
+    np.cumsum(ng, out=g_off[1:])
+    np.cumsum(nf, out=f_off[1:])
+    G = int(g_off[npairs])
+    F = int(f_off[npairs])
+    g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe = (np.empty(G, np.int64) for _ in range(8))
     f_type = np.empty(F, np.int64)
     f_index = np.empty(F, np.int64)
-    for p in prange(npairs):
-        pair_groups(pair_i[p], pair_j[p], geo, pos, wv, wn, skin, True, g_off[p], f_off[p],
-                    g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type, f_index)
+    _pair_groups_all(geo, pos, rot, wv, skin, pair_i, pair_j, True, g_off, f_off, ng, nf,
+                     g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type, f_index)
     return g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type, f_index
 
 
@@ -289,7 +390,7 @@ def body_group_lists(nbody, g_i, g_j):
     return counts, lists
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _less(ai, aj, ak, bi, bj, bk):
     if ai != bi:
         return ai < bi
@@ -298,7 +399,7 @@ def _less(ai, aj, ak, bi, bj, bk):
     return ak < bk
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def transfer_history(old, n_old, new, law, geo, energy):
     """Copy the force history of groups kept across a rebuild (same (i, j, key)).
 
@@ -330,7 +431,7 @@ def transfer_history(old, n_old, new, law, geo, energy):
         p += 1
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _retire(old, p, law, geo, energy):
     support = old.body_j[p] >= geo.nfree
     dn = old.diss_normal[p]

@@ -77,7 +77,7 @@ class Simulation:
             self.active[index[name]] = 0
         self.rebuild()
         loop.initial_forces(self.model.geometry, self.law, self.state, self.contacts_, self.features,
-                            self.body_start, self.body_groups, self.model.gravity, self.flags)
+                            self.body_start, self.body_groups, self.model.gravity, self.flags, self.parallel)
 
     def set_law(self, law) -> None:
         """Contact parameters from now on (a stage's overrides); histories are kept."""
@@ -103,7 +103,7 @@ class Simulation:
         pair_i, pair_j = neighbors.body_pairs(geo, st.pos, st.world_vertices, st.world_normals, self.skin,
                                               self.active)
         (g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type,
-         f_index) = neighbors.build_groups(geo, st.pos, st.world_vertices, st.world_normals, self.skin,
+         f_index) = neighbors.build_groups(geo, st.pos, st.rot, st.world_vertices, self.skin,
                                            pair_i, pair_j)
         new = empty_contacts(g_i.shape[0])
         for name, arr in (("body_i", g_i), ("body_j", g_j), ("key", g_key), ("side", g_side),
@@ -130,7 +130,7 @@ class Simulation:
         st.angvel_half[...] = st.angvel
         self.rebuild()
         loop.initial_forces(geo, self.law, st, self.contacts_, self.features, self.body_start,
-                            self.body_groups, self.model.gravity, self.flags)
+                            self.body_groups, self.model.gravity, self.flags, self.parallel)
         self._check_flags()
         self.initial_energy = self.energies()
 
@@ -155,7 +155,7 @@ class Simulation:
             elif status == loop.STATUS_REBUILD:
                 self.rebuild()
                 loop.displacement_since_rebuild(m.geometry, self.state, self.ref_pos, self.ref_quat,
-                                                self.dt, self.moved)
+                                                self.dt, self.moved, self.parallel)
                 if np.any(self.moved[: m.nfree] > 0.5 * self.skin):
                     b = int(np.argmax(self.moved[: m.nfree]))
                     raise EngineError(
