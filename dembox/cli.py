@@ -224,3 +224,153 @@ def info(runfile, rebound, as_json):
                        f"left the support at t = {r['rebound_time']:.4f} s with {r['rebound_speed']:.4f} m/s")
             click.echo(f"               (v_out / v_in)^2 = {r['speed_ratio_squared']:.4f}; "
                        f"spin after impact {r['rebound_angular_speed']:.3f} rad/s")
+
+
+def _progress(label: str, quiet: bool):
+    """A progress callback writing 'label: k / n' on stderr (None when quiet)."""
+    if quiet:
+        return None
+    state = {"last": 0.0}
+
+    def show(k, n):
+        import time as _t
+        now = _t.perf_counter()
+        if k == n or now - state["last"] > 0.5:
+            state["last"] = now
+            click.echo(f"\r{label}: {k} / {n}", err=True, nl=k == n)
+    return show
+
+
+@main.command()
+@click.argument("runfile", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", type=click.Path(dir_okay=False),
+              help="NetCDF file to write (default: RUNFILE's name with _metrics.nc; replaced if it exists).")
+@click.option("--time", "at_time", type=float, default=None,
+              help="Analyse the deposit at the snapshot nearest this time (s) instead of the final one.")
+@click.option("--scenario", type=click.Path(dir_okay=False), default=None,
+              help="Take the [analysis] table from this scenario file (the run's scenario with another "
+                   "[analysis]; its simulation must be the same).")
+@click.option("--every", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Time series on every N-th snapshot (the last always included).")
+@click.option("--no-series", is_flag=True, help="Deposit only, no time series.")
+@click.option("--json", "as_json", is_flag=True, help="Print the metrics as JSON instead of a table.")
+@click.option("--quiet", "-q", is_flag=True, help="No progress line.")
+def analyse(runfile, output, at_time, scenario, every, no_series, as_json, quiet):
+    """Deposit metrics, maps, outlines and time series of RUNFILE, to NetCDF (docs/analysis.md)."""
+    from .analysis.analyse import AnalysisError, analyse_run
+    from .analysis.maps import GridError
+    from .analysis.netcdf import metrics_json, metrics_table, to_dataset, write_dataset
+    from .scenario import ScenarioError
+    out = Path(output) if output else Path(runfile).with_name(Path(runfile).stem + "_metrics.nc")
+    if out.suffix.lower() in (".h5", ".hdf5") and out.resolve() == Path(runfile).resolve():
+        _fail(f"{out}: expected a NetCDF output file other than the run file, found the run file itself")
+    if out.parent and not out.parent.is_dir():
+        _fail(f"{out}: expected an existing directory for the output, found no directory {out.parent}")
+    try:
+        a = analyse_run(runfile, time=at_time, scenario=scenario, series=not no_series, series_every=every,
+                        progress=_progress("time series, snapshots", quiet))
+    except ScenarioError as exc:
+        _fail(str(exc))
+    except (AnalysisError, GridError) as exc:
+        _fail(str(exc))
+    except OSError as exc:
+        _fail(f"{scenario or runfile}: cannot read ({exc.strerror or exc})")
+    ds = to_dataset(a)
+    try:
+        write_dataset(ds, out)
+    except OSError as exc:
+        _fail(f"{out}: cannot write the NetCDF file ({exc})")
+    if as_json:
+        click.echo(metrics_json(ds, {"output": str(out)}))
+    else:
+        click.echo(metrics_table(ds))
+        click.echo(f"-> {out}")
+
+
+@main.command()
+@click.argument("metrics", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.option("-o", "--output", "outdir", type=click.Path(file_okay=False), required=True,
+              help="Directory for the PNG figures (made if needed).")
+def plot(metrics, outdir):
+    """PNG figures of METRICS files written by `dembox analyse` (several: also comparisons)."""
+    from .analysis.netcdf import open_metrics
+    from .analysis.plots import case_figures, compare_figures
+    datasets = {}
+    for path in metrics:
+        try:
+            ds = open_metrics(path)
+        except (OSError, ValueError) as exc:
+            _fail(f"{path}: expected a NetCDF file written by dembox analyse, found an unreadable file ({exc})")
+        if "R" not in ds or "L" not in ds:
+            _fail(f"{path}: expected a NetCDF file written by dembox analyse, found no deposit metrics")
+        stem = Path(path).stem
+        if stem.endswith("_metrics"):
+            stem = stem[: -len("_metrics")]
+        while stem in datasets:
+            stem += "_"
+        datasets[stem] = ds
+    written = []
+    for stem, ds in datasets.items():
+        written += case_figures(ds, outdir, stem)
+    if len(datasets) > 1:
+        written += compare_figures(datasets, outdir)
+    for p in written:
+        click.echo(str(p))
+
+
+@main.command()
+@click.argument("runfile", type=click.Path(dir_okay=False))
+@click.option("--vtk", "vtk_dir", type=click.Path(file_okay=False), required=True,
+              help="Directory for the .vtp files (one per snapshot) and the .pvd time series.")
+@click.option("--every", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Every N-th snapshot (the last always included).")
+@click.option("--time", "times", type=float, multiple=True,
+              help="Only the snapshot nearest this time (s); may be repeated.")
+@click.option("--detail", type=click.Choice(["coarse", "fine"]), default="coarse", show_default=True,
+              help="coarse: flat chamfers for the rounded edges (a brick: 24 points, 26 polygons); "
+                   "fine: rounded edges and corners faceted.")
+@click.option("--quiet", "-q", is_flag=True, help="No progress line.")
+def export(runfile, vtk_dir, every, times, detail, quiet):
+    """The bodies' surfaces per snapshot for ParaView (VTK XML PolyData + .pvd)."""
+    import numpy as np
+
+    from .analysis.frame import removal_stages
+    from .analysis.series import stage_of_steps
+    from .analysis.vtk import export_vtk
+    from .scenario import ScenarioError, parse_scenario
+    from .store import StoreError, read_run
+    try:
+        run = read_run(runfile)
+    except (StoreError, OSError) as exc:
+        _fail(f"{runfile}: {exc}")
+    with run:
+        if "snapshots" not in run.series_groups or run.rows("snapshots") == 0:
+            _fail(f"{runfile}: expected a run file with snapshots, found none")
+        t = np.asarray(run.series("snapshots", names=["time"])["time"], float)
+        if times:
+            rows = sorted({int(np.argmin(np.abs(t - x))) for x in times})
+        else:
+            rows = list(range(0, t.shape[0], every))
+            if rows[-1] != t.shape[0] - 1:
+                rows.append(t.shape[0] - 1)
+        try:
+            sc = parse_scenario(run.scenario_text, source=str(run.attrs.get("source", runfile)))
+        except ScenarioError as exc:
+            _fail(f"{runfile}: the scenario it holds: {exc}")
+        removed = removal_stages(sc)
+        names = [s.name for s in sc.supports]
+        nstages = len(sc.run_stages())
+        dt = run.attrs.get("dt")
+        steps = np.rint(t[rows] / float(dt)).astype(np.int64) if dt else np.zeros(len(rows), np.int64)
+        ends = (np.asarray(run.series("stages")["end_step"], np.int64)
+                if "stages" in run.series_groups and run.rows("stages") else np.zeros(0, np.int64))
+        stage_of_row = np.minimum(stage_of_steps(steps, ends), nstages - 1)
+        sets = {int(k): [i for i, n in enumerate(names) if removed.get(n, nstages) > k]
+                for k in sorted(set(int(x) for x in stage_of_row))}
+        stem = Path(runfile).stem
+        try:
+            written = export_vtk(run, vtk_dir, stem, rows, stage_of_row, sets,
+                                 progress=_progress("VTK, snapshots", quiet), detail=detail)
+        except OSError as exc:
+            _fail(f"{vtk_dir}: cannot write ({exc})")
+    click.echo(f"{len(rows)} snapshots, {len(written)} files -> {Path(vtk_dir) / (stem + '.pvd')}")

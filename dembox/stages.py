@@ -322,13 +322,14 @@ def packing_key(scenario, model, k: int) -> str:
     """SHA-256 of everything that determines the state at the end of stage k.
 
     The scenario document (as parsed) without what cannot change that state: the
-    title, the output file and checkpoint interval, the stages after k and the
-    save_state file names; plus the time step and Verlet skin actually used.  Fills
+    title, the output file and checkpoint interval, the [analysis] table, the stages
+    after k and the save_state file names; plus the time step and Verlet skin actually used.  Fills
     are part of the document (their spec and seed), and so are the shapes,
     materials, base and stage interactions, supports, gravity and snapshot interval
     (rest is checked at snapshots)."""
     doc = tomllib.loads(scenario.text)
     doc.pop("title", None)
+    doc.pop("analysis", None)          # post-processing only
     out = doc.get("output", {})
     doc["output"] = {"snapshot_every": out.get("snapshot_every")}
     doc.get("simulation", {}).pop("allow_unstable_dt", None)

@@ -58,7 +58,8 @@ def energy_closure(run) -> dict:
     (J), ``kinetic``, ``elastic``, ``dissipated`` (sums, J), ``reference_total`` (J),
     ``closure_error`` (J) = total - reference_total, ``energy_scale`` (J: the kinetic
     and elastic energy at the reference plus the potential energy released since,
-    the energy the contacts can have taken), ``segment`` (index of the reference),
+    the energy the contacts can have taken), ``potential_released`` (J, potential
+    energy of the reference minus the row's), ``segment`` (index of the reference),
     and ``reference_time`` (s, when the reference was taken); plus ``source``:
     "energy_reference" (exact, the run file's references), "checkpoint+rows"
     (older files, see the module docstring) or "first row" (no stage information).
@@ -119,6 +120,7 @@ def energy_closure(run) -> dict:
     out["reference_total"] = ref_total
     out["closure_error"] = out["total"] - ref_total
     out["energy_scale"] = ref_free + np.maximum(ref_pot - out["potential"], 0.0)
+    out["potential_released"] = ref_pot - out["potential"]
     out["segment"] = seg.astype(np.int64)
     out["reference_time"] = ref_time
     out["source"] = source

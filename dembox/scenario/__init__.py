@@ -7,6 +7,7 @@ from .errors import ScenarioError
 from .model import (
     WALL_FACES,
     WALL_NAMES,
+    AnalysisSpec,
     BodySpec,
     ContainerSpec,
     FillSpec,
@@ -25,6 +26,7 @@ __all__ = [
     "FORMAT",
     "WALL_FACES",
     "WALL_NAMES",
+    "AnalysisSpec",
     "BodySpec",
     "ContainerSpec",
     "FillSpec",

@@ -164,6 +164,27 @@ class FillSpec:
     first_body: int = 0               # index of its first body in Scenario.bodies
 
 
+@dataclass(frozen=True)
+class AnalysisSpec:
+    """The [analysis] table: frame and thresholds of `dembox analyse` (docs/analysis.md).
+
+    None means "the documented default, resolved from the run" (dembox/analysis/frame.py)."""
+    origin: Vec3 = (0.0, 0.0, 0.0)            # m, world point of the frame's origin (the hinge)
+    downstream: Vec3 = (1.0, 0.0, 0.0)        # world direction of x (made orthogonal to up)
+    up: Vec3 | None = None                    # world direction of y; None: -gravity of the last stage
+    surface: tuple[str, ...] | None = None    # supporting surface (support names, globs expanded)
+    release_box: str | None = None            # container whose base's upstream end is phi_app's apex
+    release_point: Vec3 | None = None         # m, world point: phi_app's apex (overrides release_box)
+    release_stage: str | None = None          # stage whose start is the release
+    cell: float = 0.01                        # m, grid cell along x and z
+    subsamples: int = 3                       # sample columns per cell side
+    edge_density: float | None = None         # kg/m2, areal-mass-density threshold of the deposit
+    join_distance: float | None = None        # m, deposit cells closer than this form one cluster
+    min_cluster_fraction: float = 0.05        # clusters lighter than this fraction are outliers
+    moving_speed: float = 0.01                # m/s, a body faster than this is still moving
+    front_band: float | None = None           # m, band behind the front for its material velocity
+
+
 def _pair_key(a: str, b: str) -> tuple[str, str]:
     return (a, b) if a <= b else (b, a)
 
@@ -185,6 +206,7 @@ class Scenario:
     stages: tuple[StageSpec, ...] = ()        # empty: one stage of simulation.duration
     fills: tuple[FillSpec, ...] = ()
     containers: dict[str, ContainerSpec] = field(default_factory=dict)
+    analysis: AnalysisSpec = field(default_factory=AnalysisSpec)
 
     def interaction(self, a: str, b: str) -> Interaction | None:
         """The interaction for the unordered material pair (a, b), or None."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import fnmatch
 import hashlib
 import json
 import math
@@ -17,6 +18,7 @@ import tomli_w
 from .errors import ScenarioError
 from .model import (
     WALL_NAMES,
+    AnalysisSpec,
     BodySpec,
     ContainerSpec,
     FillSpec,
@@ -38,7 +40,12 @@ MISSING = "nothing (the key is missing)"
 
 # Allowed keys per table, in documentation order (used for "one of ..." messages).
 TOP_KEYS = ("format", "title", "simulation", "output", "materials", "interactions",
-            "shapes", "bodies", "supports", "fills", "stages")
+            "shapes", "bodies", "supports", "fills", "stages", "analysis")
+ANALYSIS_KEYS = ("origin", "downstream", "up", "surface", "release_box", "release_point", "release_stage",
+                 "cell", "subsamples", "edge_density", "join_distance", "min_cluster_fraction",
+                 "moving_speed", "front_band")
+#: the [analysis] table does not change the simulation: left out of the canonical hash
+NOT_HASHED = ("analysis",)
 SIMULATION_KEYS = ("dt", "duration", "gravity", "seed", "dt_safety", "allow_unstable_dt", "skin")
 OUTPUT_KEYS = ("file", "snapshot_every", "checkpoint_every")
 MATERIAL_KEYS = ("density",)
@@ -937,6 +944,99 @@ def _parse_stages(ctx: _Ctx, doc: dict, sim: Simulation, materials: dict,
     return tuple(out)
 
 
+# --------------------------------------------------------------------------- analysis
+def _direction(ctx: _Ctx, v: Any, key: str) -> tuple[float, float, float]:
+    what = "an array of 3 finite numbers, not all zero (a direction)"
+    d = _vector(ctx, v, key, 3, what)
+    if math.sqrt(sum(x * x for x in d)) == 0.0:
+        raise ctx.err(key, what, _show(v))
+    return d  # type: ignore[return-value]
+
+
+def _parse_analysis(ctx: _Ctx, doc: dict, supports, containers: dict, stages) -> AnalysisSpec:
+    if "analysis" not in doc:
+        return AnalysisSpec()
+    p = "analysis"
+    t = _table(ctx, doc["analysis"], p, "an [analysis] table")
+    _check_keys(ctx, t, ANALYSIS_KEYS, p)
+    kw: dict[str, Any] = {}
+    if "origin" in t:
+        kw["origin"] = _vector(ctx, t["origin"], f"{p}.origin", 3, "an array of 3 finite numbers (m)")
+    for k in ("downstream", "up"):
+        if k in t:
+            kw[k] = _direction(ctx, t[k], f"{p}.{k}")
+    if "up" in kw:
+        d = kw.get("downstream", AnalysisSpec.downstream)
+        u = kw["up"]
+        cross = (d[1] * u[2] - d[2] * u[1], d[2] * u[0] - d[0] * u[2], d[0] * u[1] - d[1] * u[0])
+        nd = math.sqrt(sum(x * x for x in d))
+        nu = math.sqrt(sum(x * x for x in u))
+        if math.sqrt(sum(x * x for x in cross)) <= 1e-9 * nd * nu:
+            key = f"{p}.downstream" if "downstream" in kw else f"{p}.up"
+            raise ctx.err(key, "analysis.downstream and analysis.up not parallel",
+                          f"downstream {_show(list(d))} and up {_show(list(u))}")
+    names = [s.name for s in supports]
+    if "surface" in t:
+        sexp = "an array of support names (or glob patterns such as \"plate*\"); [] for none"
+        raw = t["surface"]
+        if not isinstance(raw, list):
+            raise ctx.err(f"{p}.surface", sexp, _describe(raw))
+        chosen: list[str] = []
+        for j, pat in enumerate(raw):
+            key = f"{p}.surface[{j}]"
+            if not isinstance(pat, str) or not pat:
+                raise ctx.err(key, sexp, _describe(pat))
+            if any(ch in pat for ch in "*?["):
+                hits = fnmatch.filter(names, pat)
+                if not hits:
+                    raise ctx.err(key, "a pattern matching a support", f'"{pat}"')
+            elif pat not in names:
+                close = difflib.get_close_matches(pat, names, n=1)
+                hint = f" (did you mean '{close[0]}'?)" if close else ""
+                listed = ", ".join(f"'{n}'" for n in names) or "none defined"
+                raise ctx.err(key, f"the name of a support: {listed}{hint}", f'"{pat}"')
+            else:
+                hits = [pat]
+            chosen.extend(h for h in hits if h not in chosen)
+        kw["surface"] = tuple(chosen)
+    if "release_box" in t:
+        key = f"{p}.release_box"
+        name = _string(ctx, t["release_box"], key, "the name of a container (a box support with walls)")
+        if name not in containers:
+            listed = ", ".join(f"'{n}'" for n in containers) or "none defined"
+            raise ctx.err(key, f"the name of a container (a [[supports]] box with walls): {listed}", f'"{name}"')
+        kw["release_box"] = name
+    if "release_point" in t:
+        kw["release_point"] = _vector(ctx, t["release_point"], f"{p}.release_point", 3,
+                                      "an array of 3 finite numbers (m, world frame)")
+    if "release_stage" in t:
+        key = f"{p}.release_stage"
+        name = _string(ctx, t["release_stage"], key, "the name of a stage")
+        stage_names = [st.name for st in stages] if stages else ["run"]
+        if name not in stage_names:
+            listed = ", ".join(f"'{n}'" for n in stage_names)
+            raise ctx.err(key, f"the name of a stage: {listed}", f'"{name}"')
+        kw["release_stage"] = name
+    for k, unit in (("cell", "m"), ("edge_density", "kg/m2"), ("moving_speed", "m/s"), ("front_band", "m")):
+        if k in t:
+            kw[k] = _positive(ctx, t[k], f"{p}.{k}", f"a positive number ({unit})")
+    if "join_distance" in t:
+        kw["join_distance"] = _non_negative(ctx, t["join_distance"], f"{p}.join_distance",
+                                            "a number >= 0 (m)")
+    if "subsamples" in t:
+        kw["subsamples"] = _int_at_least(ctx, t["subsamples"], f"{p}.subsamples", 1,
+                                         "an integer from 1 to 16 (sample columns per cell side)")
+        if kw["subsamples"] > 16:
+            raise ctx.err(f"{p}.subsamples", "an integer from 1 to 16 (sample columns per cell side)",
+                          _show(t["subsamples"]))
+    if "min_cluster_fraction" in t:
+        v = _number(ctx, t["min_cluster_fraction"], f"{p}.min_cluster_fraction", "a number in [0, 1)")
+        if not 0.0 <= v < 1.0:
+            raise ctx.err(f"{p}.min_cluster_fraction", "a number in [0, 1)", _show(t["min_cluster_fraction"]))
+        kw["min_cluster_fraction"] = v
+    return AnalysisSpec(**kw)
+
+
 # --------------------------------------------------------------------------- hash
 def _sorted_recursively(v: Any) -> Any:
     if isinstance(v, dict):
@@ -947,7 +1047,9 @@ def _sorted_recursively(v: Any) -> Any:
 
 
 def canonical_hash(doc: dict) -> str:
-    """sha256 hex of tomli_w.dumps(doc) with keys sorted recursively."""
+    """sha256 hex of tomli_w.dumps(doc) with keys sorted recursively, without the tables
+    that do not change the simulation (NOT_HASHED: [analysis])."""
+    doc = {k: v for k, v in doc.items() if k not in NOT_HASHED}
     return hashlib.sha256(tomli_w.dumps(_sorted_recursively(doc)).encode("utf-8")).hexdigest()
 
 
@@ -996,11 +1098,12 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     stages = _parse_stages(ctx, doc, simulation, materials, interactions, supports, len(bodies))
     if stages:
         simulation = dataclasses.replace(simulation, duration=sum(st.longest for st in stages))
+    analysis = _parse_analysis(ctx, doc, supports, containers, stages)
     return Scenario(
         format=fmt, title=title, simulation=simulation, output=output, materials=materials,
         interactions=interactions, shapes=shapes, bodies=bodies, supports=supports,
         text=text, source=source, canonical_hash=canonical_hash(doc),
-        stages=stages, fills=fills, containers=containers,
+        stages=stages, fills=fills, containers=containers, analysis=analysis,
     )
 
 

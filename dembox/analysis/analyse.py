@@ -1,0 +1,124 @@
+"""`dembox analyse`: a run file -> deposit metrics, maps, outlines and time series.
+
+    result = analyse_run("out.h5")                  # the final snapshot
+    result = analyse_run("out.h5", time=1.2)        # the snapshot nearest t = 1.2 s
+    ds = to_dataset(result)                          # xarray, see dembox.analysis.netcdf
+
+The [analysis] table comes from the scenario stored in the run file, or from
+another scenario file (`scenario=`) describing the same simulation (same
+canonical hash: only [analysis] may differ).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..scenario import ScenarioError, load_scenario, parse_scenario
+from ..store import StoreError, read_run
+from . import geometry
+from .deposit import deposit_metrics
+from .frame import Settings, resolve, surface_indices
+from .series import time_series
+
+
+class AnalysisError(Exception):
+    """A run that cannot be analysed as asked (exit status 2); the message says why."""
+
+
+@dataclass
+class Analysis:
+    path: str
+    title: str
+    status: str
+    dembox_version: str
+    scenario_source: str
+    settings: Settings
+    snapshot_row: int
+    snapshot_time: float
+    final: bool                    # the analysed snapshot is the last one
+    release_time: float            # s, NaN when the run has not reached the release
+    deposit: dict                  # deposit_metrics()
+    series: dict | None            # time_series()
+    stage_names: list = field(default_factory=list)
+    attrs: dict = field(default_factory=dict)
+
+    @property
+    def metrics(self) -> dict:
+        return self.deposit["metrics"]
+
+
+def _scenario_of(run, scenario_path):
+    source = str(run.attrs.get("source", run.path))
+    if scenario_path is not None:
+        sc = load_scenario(scenario_path)
+        if sc.canonical_hash != run.scenario_hash:
+            raise AnalysisError(f"{scenario_path}: expected the scenario of the run (canonical hash "
+                                f"{run.scenario_hash[:12]}; only [analysis] may differ), found hash "
+                                f"{sc.canonical_hash[:12]}")
+        return sc
+    if not run.scenario_text:
+        raise AnalysisError(f"{run.path}: the run file holds no scenario")
+    return parse_scenario(run.scenario_text, source=source)
+
+
+def _release_time(run, sc, settings) -> float:
+    k = settings.release_stage
+    if k == 0:
+        return 0.0
+    if "stages" not in run.series_groups or not run.rows("stages"):
+        return math.nan
+    st = run.series("stages")
+    done = {int(i): float(e) for i, e in zip(st["index"], st["end_time"])}
+    return done.get(k - 1, math.nan)
+
+
+def _nearest_row(times: np.ndarray, t: float) -> int:
+    return int(np.argmin(np.abs(times - t)))
+
+
+def analyse_run(path, *, time: float | None = None, scenario: str | None = None, series: bool = True,
+                series_every: int = 1, progress=None) -> Analysis:
+    """Analyse a run file (see the module docstring).  Raises AnalysisError or ScenarioError."""
+    try:
+        run = read_run(path)
+    except (StoreError, OSError) as exc:
+        raise AnalysisError(f"{path}: {exc}") from None
+    with run:
+        if "snapshots" not in run.series_groups or run.rows("snapshots") == 0:
+            raise AnalysisError(f"{path}: the run file holds no snapshot yet")
+        sc = _scenario_of(run, scenario)
+        geo = geometry.free_bodies(run)
+        settings = resolve(sc, geo)
+        sgeo, spos, squat = geometry.supports(run)
+        missing = [n for n in settings.surface if n not in sgeo.names and not any(c in n for c in "*?[")]
+        if missing:
+            raise ScenarioError("analysis.surface", "names of supports of the run",
+                                ", ".join(repr(n) for n in missing), source=sc.source)
+        sidx = surface_indices(settings, sgeo.names)
+        surface = (sgeo.subset(sidx), spos[sidx], squat[sidx])
+        times = np.asarray(run.series("snapshots", names=["time"])["time"], float)
+        if time is None:
+            row = times.shape[0] - 1
+        else:
+            dt_snap = float(np.median(np.diff(times))) if times.shape[0] > 1 else 0.0
+            if time < times[0] - 0.5 * dt_snap or time > times[-1] + 0.5 * dt_snap:
+                raise AnalysisError(f"--time: expected a time within the snapshots "
+                                    f"[{times[0]:.6g}, {times[-1]:.6g}] s, found {time:g} s")
+            row = _nearest_row(times, time)
+        s = run.series("snapshots", rows=slice(row, row + 1))
+        release_time = _release_time(run, sc, settings)
+        release_pos = None
+        if math.isfinite(release_time) and release_time <= times[row] + 1e-12:
+            r0 = _nearest_row(times, release_time)
+            release_pos = run.series("snapshots", names=["position"], rows=slice(r0, r0 + 1))["position"][0]
+        dep = deposit_metrics(geo, s["position"][0], s["orientation"][0], s["velocity"][0],
+                              s["angular_velocity"][0], settings, surface, release_pos)
+        ser = time_series(run, geo, settings, every=series_every, progress=progress) if series else None
+        names = [st.name for st in sc.run_stages()]
+        return Analysis(path=str(path), title=run.title, status=run.status, dembox_version=run.dembox_version,
+                        scenario_source=sc.source, settings=settings, snapshot_row=row,
+                        snapshot_time=float(times[row]), final=row == times.shape[0] - 1,
+                        release_time=release_time, deposit=dep, series=ser, stage_names=names,
+                        attrs=dict(run.attrs))

@@ -1,0 +1,270 @@
+"""PNG figures of a metrics file (matplotlib, no screen needed).
+
+One file: the deposit map with its outlines (Fig. 12a), the longitudinal
+profile with the travel angles (Figs. 9, 12b), the front velocity against the
+front position (Figs. 12c, 14c) and the energy budget against time.  Several
+files: the same per case, plus figures comparing the cases (metrics as in
+Figs. 13 and 16, outlines, profiles, front velocities).
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .maps import DEPOSIT, OUTLIER
+from .netcdf import CONTRACT
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _val(ds, name) -> float:
+    return float(ds[name].values) if name in ds else math.nan
+
+
+def _label(ds, fallback: str) -> str:
+    t = ds.attrs.get("title", "") or fallback
+    return t if len(t) <= 70 else t[:67] + "..."
+
+
+def _after_release(ds):
+    t = ds["time"].values
+    rel = ds.attrs.get("release_time_s", 0.0)
+    if rel is None or not math.isfinite(rel):
+        rel = t[0]
+    return t >= rel - 1e-12, rel
+
+
+def deposit_map(ds, path, name: str = ""):
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(8, 6), dpi=120)
+    x, z = ds["x"].values, ds["z"].values
+    thick = ds["thickness"].values * 1000.0
+    cls = ds["cell_class"].values
+    shown = np.where(cls > 0, thick, np.nan)
+    cell = float(ds.attrs.get("analysis_cell_m", x[1] - x[0] if x.size > 1 else 0.01))
+    xe = np.concatenate([x - cell / 2, [x[-1] + cell / 2]])
+    ze = np.concatenate([z - cell / 2, [z[-1] + cell / 2]])
+    pm = ax.pcolormesh(xe, ze, shown, cmap="viridis", shading="flat")
+    fig.colorbar(pm, ax=ax, label="thickness (mm)")
+    if (cls == DEPOSIT).any() and x.size > 1 and z.size > 1:
+        ax.contour(x, z, (cls == DEPOSIT).astype(float), levels=[0.5], colors="k", linewidths=1.2)
+    if (cls == OUTLIER).any() and x.size > 1 and z.size > 1:
+        ax.contour(x, z, (cls == OUTLIER).astype(float), levels=[0.5], colors="tab:red", linewidths=0.8)
+    R, rear, zmin, zmax = _val(ds, "R"), _val(ds, "x_rear"), _val(ds, "z_min"), _val(ds, "z_max")
+    if all(map(math.isfinite, (R, rear, zmin, zmax))):
+        ax.plot([rear, R, R, rear, rear], [zmin, zmin, zmax, zmax, zmin], ":", color="0.3", lw=1,
+                label="deposit extent (L x W)")
+        ax.plot([_val(ds, "R_extreme")] * 2, [zmin, zmax], "--", color="tab:red", lw=0.8,
+                label="farthest body (R_extreme)")
+    ax.plot(_val(ds, "X_CM"), _val(ds, "Z_CM"), "o", color="w", mec="k", label="centre of mass")
+    ax.axvline(0.0, color="0.5", lw=0.8)
+    ax.set_xlabel("x (m), from the hinge")
+    ax.set_ylabel("z (m)")
+    ax.set_aspect("equal")
+    ax.set_title(f"{name or _label(ds, 'deposit')}\nL = {_val(ds, 'L'):.3f} m, R = {R:.3f} m, "
+                 f"W = {_val(ds, 'W'):.3f} m, H = {_val(ds, 'H') * 1000:.1f} mm", fontsize=9)
+    ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def profile(ds, path, name: str = ""):
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(9, 4.5), dpi=120)
+    x = ds["x"].values
+    surf = ds["profile_surface_axis"].values
+    top = ds["profile_top"].values
+    axis_top = ds["profile_top_axis"].values
+    ax.plot(x, surf, color="0.3", lw=1.5, label="supporting surface (z = 0)")
+    base = np.where(np.isfinite(surf), surf, 0.0)
+    ok = np.isfinite(top)
+    ax.fill_between(x, base, np.where(ok, top, base), where=ok, color="tan", alpha=0.8,
+                    label="deposit: highest point over z")
+    ax.plot(x, axis_top, color="saddlebrown", lw=0.8, label="deposit on the axis z = 0")
+    x0, y0 = _val(ds, "x_cm_initial"), _val(ds, "y_cm_initial")
+    xc, yc = _val(ds, "X_CM"), _val(ds, "Y_CM")
+    xr, yr = _val(ds, "x_release"), _val(ds, "y_release")
+    R, yf = _val(ds, "R"), _val(ds, "y_front")
+    if all(map(math.isfinite, (x0, y0, xc, yc))):
+        ax.plot([x0, xc], [y0, yc], "-o", color="tab:blue", ms=3,
+                label=f"phi_CM = {_val(ds, 'phi_CM'):.1f} deg")
+    if all(map(math.isfinite, (xr, yr, R, yf))):
+        ax.plot([xr, R], [yr, yf], "-o", color="tab:orange", ms=3,
+                label=f"phi_app = {_val(ds, 'phi_app'):.1f} deg")
+    if "surface_long" in ds:
+        ax.plot(ds["x_long"].values, ds["surface_long"].values, color="0.6", lw=0.8, ls="--",
+                label="supporting surface, upstream")
+    ax.set_xlabel("x (m), from the hinge")
+    ax.set_ylabel("y (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title(f"{name or _label(ds, 'profile')}\nlongitudinal outline; H = {_val(ds, 'H') * 1000:.1f} mm, "
+                 f"X_CM = {xc:.3f} m", fontsize=9)
+    ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def front_velocity(ds, path, name: str = ""):
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=120)
+    sel, rel = _after_release(ds)
+    fx = ds["front_x"].values[sel]
+    ax.plot(fx, ds["front_velocity"].values[sel], ".-", color="tab:blue", lw=0.6, ms=3, alpha=0.7,
+            label="d front_x / dt (local fit over 5 snapshots)")
+    ax.plot(fx, ds["front_material_velocity"].values[sel], "-", color="tab:green", lw=1.2,
+            label="velocity of the bodies at the front")
+    ax.axvline(0.0, color="0.5", lw=0.8)
+    ax.axhline(0.0, color="0.8", lw=0.6)
+    ax.set_xlabel("mass-front position x (m), from the hinge")
+    ax.set_ylabel("mass-front velocity (m/s)")
+    ax.set_title(f"{name or _label(ds, 'front')}\nafter the release at t = {rel:.3g} s", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def energy(ds, path, name: str = ""):
+    plt = _plt()
+    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(8, 6.5), dpi=120, sharex=True,
+                                  gridspec_kw={"height_ratios": [3, 1]})
+    t_all = ds["time"].values
+    rel = ds.attrs.get("release_time_s", t_all[0])
+    if rel is None or not math.isfinite(rel):
+        rel = t_all[0]
+    # the row at the release belongs to the stage before it (recorded before gravity and the
+    # law changed): the budget after the release starts from it for what accumulates
+    i0 = int(np.flatnonzero(t_all <= rel + 1e-12)[-1]) if (t_all <= rel + 1e-12).any() else 0
+    sel = np.arange(t_all.shape[0]) > i0 if rel > t_all[0] else np.ones(t_all.shape[0], bool)
+    t = np.concatenate([[t_all[i0]], t_all[sel]]) if rel > t_all[0] else t_all
+
+    def series(var, base=True):
+        v = ds[var].values
+        vals = v[sel]
+        if rel > t_all[0]:
+            vals = np.concatenate([[v[i0]], vals])
+        return vals - (v[i0] if base else 0.0)
+
+    released = ds["energy_potential_released"].values if "energy_potential_released" in ds else None
+    if released is not None:
+        r = released[sel]
+        r = np.concatenate([[0.0], r]) if rel > t_all[0] else r
+        ax.plot(t, r, color="k", lw=1.5, label="potential energy released")
+    ax.plot(t, series("energy_kinetic", base=False), color="tab:red", label="kinetic")
+    el = series("energy_elastic_body_body", base=False) + series("energy_elastic_body_support", base=False)
+    ax.plot(t, el, color="tab:purple", label="elastic")
+    for var, style, label in (("energy_dissipated_collision_body_body", ("tab:blue", "-"), "collisions, body-body"),
+                              ("energy_dissipated_collision_body_support", ("tab:blue", "--"),
+                               "collisions, body-support"),
+                              ("energy_dissipated_friction_body_body", ("tab:green", "-"), "friction, body-body"),
+                              ("energy_dissipated_friction_body_support", ("tab:green", "--"),
+                               "friction, body-support")):
+        ax.plot(t, series(var), color=style[0], ls=style[1], label=f"dissipated by {label}")
+    ax.set_ylabel("energy (J), since the release")
+    ax.legend(fontsize=7, ncol=2)
+    ax.set_title(f"{name or _label(ds, 'energy')}\nenergy budget after the release at t = {rel:.3g} s", fontsize=9)
+    ax2.plot(t_all[sel], ds["energy_closure_error"].values[sel], color="k", lw=1)
+    ax2.set_ylabel("closure error (J)")
+    ax2.set_xlabel("time (s)")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+FIGURES = {"deposit_map": deposit_map, "profile": profile, "front_velocity": front_velocity, "energy": energy}
+
+
+def case_figures(ds, outdir, stem: str) -> list:
+    """The figures of one metrics file: <outdir>/<stem>_<figure>.png."""
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for fig, fn in FIGURES.items():
+        needs = {"deposit_map": "thickness", "profile": "profile_top", "front_velocity": "front_x",
+                 "energy": "energy_total"}[fig]
+        if needs not in ds:
+            continue
+        p = outdir / f"{stem}_{fig}.png"
+        fn(ds, p, stem)
+        written.append(p)
+    return written
+
+
+def compare_figures(datasets: dict, outdir) -> list:
+    """Figures comparing several cases ({name: Dataset}): metrics, outlines, profiles, fronts."""
+    plt = _plt()
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    names = list(datasets)
+    written = []
+    # metrics (Figs. 13 and 16)
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4), dpi=120, gridspec_kw={"width_ratios": [5, 2]})
+    lengths = [m for m in CONTRACT if not m.startswith("phi")]
+    angles = [m for m in CONTRACT if m.startswith("phi")]
+    w = 0.8 / max(1, len(names))
+    for j, n in enumerate(names):
+        ds = datasets[n]
+        a1.bar(np.arange(len(lengths)) + j * w, [_val(ds, m) for m in lengths], w, label=n)
+        a2.bar(np.arange(len(angles)) + j * w, [_val(ds, m) for m in angles], w, label=n)
+    a1.set_xticks(np.arange(len(lengths)) + 0.4 - w / 2, lengths)
+    a2.set_xticks(np.arange(len(angles)) + 0.4 - w / 2, angles)
+    a1.set_ylabel("m")
+    a2.set_ylabel("degree")
+    a1.legend(fontsize=7)
+    fig.suptitle("deposit metrics (Fig. 9 definitions)", fontsize=10)
+    fig.tight_layout()
+    p = outdir / "compare_metrics.png"
+    fig.savefig(p)
+    plt.close(fig)
+    written.append(p)
+    # plan outlines and longitudinal profiles
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 8), dpi=120)
+    for n in names:
+        ds = datasets[n]
+        if "outline_z_min" not in ds:
+            continue
+        x = ds["x"].values
+        line, = a1.plot(x, ds["outline_z_max"].values, label=n)
+        a1.plot(x, ds["outline_z_min"].values, color=line.get_color())
+        a2.plot(x, ds["profile_top"].values, color=line.get_color(), label=n)
+        a2.plot(x, ds["profile_surface_axis"].values, color="0.4", lw=0.6)
+    a1.set_xlabel("x (m)")
+    a1.set_ylabel("z (m)")
+    a1.set_aspect("equal", adjustable="datalim")
+    a1.set_title("plan outlines", fontsize=9)
+    a1.legend(fontsize=7)
+    a2.set_xlabel("x (m)")
+    a2.set_ylabel("y (m)")
+    a2.set_title("longitudinal outlines (highest point over z)", fontsize=9)
+    fig.tight_layout()
+    p = outdir / "compare_outlines.png"
+    fig.savefig(p)
+    plt.close(fig)
+    written.append(p)
+    # front velocities
+    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=120)
+    for n in names:
+        ds = datasets[n]
+        if "front_x" not in ds:
+            continue
+        sel, _ = _after_release(ds)
+        ax.plot(ds["front_x"].values[sel], ds["front_material_velocity"].values[sel], label=n)
+    ax.axvline(0.0, color="0.5", lw=0.8)
+    ax.set_xlabel("mass-front position x (m)")
+    ax.set_ylabel("velocity of the bodies at the front (m/s)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    p = outdir / "compare_front_velocity.png"
+    fig.savefig(p)
+    plt.close(fig)
+    written.append(p)
+    return written
