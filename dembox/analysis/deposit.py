@@ -48,9 +48,10 @@ METRICS = {
     "x_rear_extreme": ("m", "x of the rearmost point of any body left in"),
     "z_min_extreme": ("m", "z of the extreme point of any body left in on the -z side"),
     "z_max_extreme": ("m", "z of the extreme point of any body left in on the +z side"),
-    "H_mean": ("m", "mean thickness over the deposit's cells"),
-    "area": ("m2", "plan area of the deposit's cells"),
-    "bulk_volume": ("m3", "bulk volume of the deposit: sum of thickness x cell area over its cells"),
+    "H_mean": ("m", "mean thickness of the deposit: bulk volume / plan area"),
+    "area": ("m2", "plan area covered by the deposit's bodies"),
+    "bulk_volume": ("m3", "bulk volume of the deposit: integral of its thickness over the plan (its bodies' "
+                          "columns, from the supporting surface to their top)"),
     "mass": ("kg", "mass of the deposit's bodies"),
     "bulk_density": ("kg m-3", "mass of the deposit's bodies / bulk volume"),
     "solid_fraction": ("1", "volume of the deposit's bodies / bulk volume"),
@@ -60,8 +61,9 @@ METRICS = {
     "n_deposit": ("1", "bodies of the deposit (centre of mass over a deposit cell)"),
     "n_outside": ("1", "bodies left in but outside the deposit (outlier clusters, sparse fringe)"),
     "n_clusters": ("1", "clusters of cells above the edge density (deposit and outliers)"),
+    "edge_fallback": ("1", "1 when no cell reached the edge density and every covered cell counted as dense"),
 }
-INTEGER_METRICS = ("n_bodies", "n_in_box", "n_moving", "n_deposit", "n_outside", "n_clusters")
+INTEGER_METRICS = ("n_bodies", "n_in_box", "n_moving", "n_deposit", "n_outside", "n_clusters", "edge_fallback")
 
 
 def body_reach(geo) -> np.ndarray:
@@ -125,7 +127,7 @@ def deposit_metrics(geo, pos, quat, vel, angvel, settings, surface, release_pos=
     SV, SN = posed(sgeo, spos, squat, frame) if sgeo.n else (np.zeros((0, 3)), np.zeros((0, 3)))
     f = fields(grid, sub, V, N, sgeo, SV, SN)
     c = classify(grid, f["areal_density"], settings.edge_density, settings.join_distance,
-                 settings.min_cluster_fraction)
+                 settings.min_cluster_fraction, settings.density_window)
     P = frame.to_frame(pos[idx])
     i, k, inside = grid.cell_index(P[:, 0], P[:, 2])
     in_dep = inside & c["deposit"][i, k]
@@ -133,7 +135,8 @@ def deposit_metrics(geo, pos, quat, vel, angvel, settings, surface, release_pos=
     bodies = out["bodies"]
     bodies["deposit"][idx[dep]] = True
     bodies["outside"][idx[~in_dep]] = True
-    m.update(n_deposit=int(dep.size), n_outside=int((~in_dep).sum()), n_clusters=int(c["cluster_mass"].size))
+    m.update(n_deposit=int(dep.size), n_outside=int((~in_dep).sum()), n_clusters=int(c["cluster_mass"].size),
+             edge_fallback=int(c["fallback"]))
     # extremes of every body left in
     m["x_rear_extreme"] = float(lo[:, 0].min())
     m["R_extreme"] = float(hi[:, 0].max())
@@ -152,11 +155,15 @@ def deposit_metrics(geo, pos, quat, vel, angvel, settings, surface, release_pos=
     m["L"] = m["R"] - m["x_rear"]
     m["z_min"], m["z_max"] = float(lo[dep, 2].min()), float(hi[dep, 2].max())
     m["W"] = m["z_max"] - m["z_min"]
-    dmask = c["deposit"]
-    m["H"] = float(f["thickness_max"][dmask].max())
-    m["H_mean"] = float(f["thickness"][dmask].mean())
-    m["area"] = float(dmask.sum() * grid.area)
-    m["bulk_volume"] = float(f["thickness"][dmask].sum() * grid.area)
+    # thickness, plan area and bulk volume of the deposit's bodies alone (their own columns)
+    dsub = sub.subset(dep)
+    dV, dN = posed(dsub, pos[idx[dep]], quat[idx[dep]], frame)
+    fd = fields(grid, dsub, dV, dN, sgeo, SV, SN)
+    out["deposit_fields"] = fd
+    m["H"] = float(fd["thickness_max"].max())
+    m["area"] = float(fd["covered"].sum() * grid.area)
+    m["bulk_volume"] = float(fd["thickness"].sum() * grid.area)
+    m["H_mean"] = m["bulk_volume"] / m["area"] if m["area"] > 0 else math.nan
     m["mass"] = M
     solid = float((mass / sub.density[dep]).sum())
     m["bulk_density"] = M / m["bulk_volume"] if m["bulk_volume"] > 0 else math.nan

@@ -21,6 +21,10 @@ from ..scenario import ScenarioError
 from ..shapes import quat_to_matrix
 
 
+#: default edge density, as a fraction of the areal density of one layer of bodies lying flat
+EDGE_FRACTION = 0.25
+
+
 @dataclass(frozen=True)
 class Frame:
     origin: np.ndarray        # (3,) world point
@@ -67,6 +71,7 @@ class Settings:
     subsamples: int
     edge_density: float                  # kg/m2
     edge_density_source: str
+    density_window: float                # m
     join_distance: float                 # m
     min_cluster_fraction: float
     moving_speed: float                  # m/s
@@ -79,6 +84,7 @@ class Settings:
                "analysis_cell_m": self.cell, "analysis_subsamples": self.subsamples,
                "analysis_edge_density_kg_m2": self.edge_density,
                "analysis_edge_density_from": self.edge_density_source,
+               "analysis_density_window_m": self.density_window,
                "analysis_join_distance_m": self.join_distance,
                "analysis_min_cluster_fraction": self.min_cluster_fraction,
                "analysis_moving_speed_m_s": self.moving_speed, "analysis_front_band_m": self.front_band,
@@ -182,9 +188,10 @@ def resolve(scenario, free_geometry=None) -> Settings:
     if a.edge_density is not None:
         edge, edge_src = float(a.edge_density), "analysis.edge_density"
     else:
-        edge = 0.5 * rho_layer
-        edge_src = (f"half the areal mass density of one layer of the bodies lying flat "
+        edge = EDGE_FRACTION * rho_layer
+        edge_src = (f"{EDGE_FRACTION:g} x the areal mass density of one layer of the bodies lying flat "
                     f"({rho_layer:.4g} kg/m2: density x smallest outer extent)")
+    window = float(a.density_window) if a.density_window is not None else 2.0 * ext_max
     join = float(a.join_distance) if a.join_distance is not None else ext_max
     band = float(a.front_band) if a.front_band is not None else ext_max
     if a.cell <= 0 or not math.isfinite(a.cell):
@@ -192,7 +199,7 @@ def resolve(scenario, free_geometry=None) -> Settings:
     return Settings(frame=frame, up_source=up_src, surface=surface, release_box=box, release_point=point,
                     release_point_source=point_src, release_stage=k, release_stage_name=stages[k].name,
                     cell=float(a.cell), subsamples=int(a.subsamples), edge_density=edge,
-                    edge_density_source=edge_src, join_distance=join,
+                    edge_density_source=edge_src, density_window=window, join_distance=join,
                     min_cluster_fraction=float(a.min_cluster_fraction), moving_speed=float(a.moving_speed),
                     front_band=band, removed=removed)
 

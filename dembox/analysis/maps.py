@@ -14,10 +14,13 @@ Per cell (docs/analysis.md):
   sum(thickness) x cell area is the deposit's bulk volume;
 * top (m) = the highest point of material; surface (m) = mean surface elevation.
 
-The deposit: cells whose areal mass density is at least `edge_density`, grouped
-into clusters (8-connected after closing gaps of up to `join_distance`); the
-clusters holding at least `min_cluster_fraction` of the mass of all such cells
-(and always the heaviest one) form the deposit, the others are outliers.
+The deposit: cells holding material where the areal mass density, averaged over
+a square window of side `density_window` centred on the cell, is at least
+`edge_density` ("dense" cells), grouped into clusters (8-connected after closing
+gaps of up to `join_distance`); the clusters holding at least
+`min_cluster_fraction` of the mass of all dense cells (and always the heaviest
+one) form the deposit, the others are outliers.  When no cell is dense (a few
+scattered bodies, no avalanche), every cell holding material counts as dense.
 """
 from __future__ import annotations
 
@@ -141,14 +144,26 @@ def _disk(radius_cells: float) -> np.ndarray:
     return (i * i + k * k) <= radius_cells * radius_cells + 1e-9
 
 
+def window_cells(window: float, cell: float) -> int:
+    """round(window / cell) cells, made odd by adding one when even (at least 1)."""
+    n = max(1, int(round(window / cell)))
+    return n if n % 2 else n + 1
+
+
 def classify(grid: Grid, density: np.ndarray, edge_density: float, join_distance: float,
-             min_cluster_fraction: float) -> dict:
+             min_cluster_fraction: float, window: float = 0.0) -> dict:
     """The deposit's cells (see the module docstring).
 
-    Returns ``cell_class`` (nx, nz) int8 (EMPTY, SPARSE, DEPOSIT, OUTLIER), ``labels``
-    (cluster number of each dense cell, 0 elsewhere), ``cluster_mass`` (kg, per cluster
-    1..n), ``kept`` (the deposit's cluster numbers) and ``deposit`` (bool mask)."""
-    dense = density >= edge_density
+    Returns ``cell_class`` (nx, nz) int8 (EMPTY, SPARSE, DEPOSIT, OUTLIER), ``smoothed``
+    (kg/m2, the areal density averaged over the window), ``labels`` (cluster number of each
+    dense cell, 0 elsewhere), ``cluster_mass`` (kg, per cluster 1..n), ``kept`` (the
+    deposit's cluster numbers) and ``deposit`` (bool mask)."""
+    w = window_cells(window, grid.cell) if window > 0 else 1
+    smoothed = ndimage.uniform_filter(density, size=w, mode="constant", cval=0.0) if w > 1 else density
+    dense = (smoothed >= edge_density) & (density > 0)
+    fallback = not dense.any()
+    if fallback:                 # a few scattered bodies: every covered cell (docs/analysis.md)
+        dense = density > 0
     radius = 0.5 * join_distance / grid.cell
     joined = ndimage.binary_dilation(dense, structure=_disk(radius)) if radius >= 0.5 else dense
     lab, n = ndimage.label(joined, structure=np.ones((3, 3), bool))
@@ -166,8 +181,8 @@ def classify(grid: Grid, density: np.ndarray, edge_density: float, join_distance
     cls[density > 0] = SPARSE
     cls[dense] = OUTLIER
     cls[deposit] = DEPOSIT
-    return {"cell_class": cls, "labels": labels, "cluster_mass": masses, "kept": sorted(kept),
-            "deposit": deposit}
+    return {"cell_class": cls, "smoothed": smoothed, "labels": labels, "cluster_mass": masses,
+            "kept": sorted(kept), "deposit": deposit, "fallback": fallback}
 
 
 def outlines(grid: Grid, deposit: np.ndarray, f: dict, z_axis: float = 0.0) -> dict:

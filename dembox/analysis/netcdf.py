@@ -27,6 +27,8 @@ CONTRACT = ("L", "R", "W", "H", "X_CM", "phi_CM", "phi_app")
 
 MAPS = {
     "areal_density": ("kg m-2", "areal mass density: mass of material per unit plan area"),
+    "areal_density_window": ("kg m-2", "areal mass density averaged over the density window (compared with "
+                                       "the edge density)"),
     "thickness": ("m", "deposit thickness above the supporting surface (mean over the cell)"),
     "top": ("m", "elevation of the highest point of material in the cell"),
     "surface": ("m", "elevation of the supporting surface (mean over the cell)"),
@@ -60,7 +62,7 @@ def to_dataset(a) -> xr.Dataset:
         coords["x"] = _var(grid.x, ("x",), "m", "x of the cell centres: downstream, from the hinge",
                            axis="X")
         coords["z"] = _var(grid.z, ("z",), "m", "z of the cell centres: across the flow", axis="Z")
-        f = dep["fields"]
+        f = dict(dep["fields"], areal_density_window=dep["classes"]["smoothed"])
         for name, (units, long_name) in MAPS.items():
             data_vars[name] = _var(np.asarray(f[name], float).T, ("z", "x"), units, long_name)
         data_vars["cell_class"] = _var(np.asarray(dep["classes"]["cell_class"], np.int8).T, ("z", "x"), "1",

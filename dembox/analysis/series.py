@@ -107,7 +107,8 @@ def front_at(geo, pos, quat, vel, settings) -> dict:
         return out
     r = rasterize(geo, V, N, grid.x0, grid.z0, grid.h, grid.nx * grid.sub, grid.nz * grid.sub)
     density = r["areal_mass"].reshape(grid.nx, grid.sub, grid.nz, grid.sub).mean(axis=(1, 3))
-    c = classify(grid, density, settings.edge_density, settings.join_distance, settings.min_cluster_fraction)
+    c = classify(grid, density, settings.edge_density, settings.join_distance, settings.min_cluster_fraction,
+                 settings.density_window)
     P = frame.to_frame(pos)
     i, k, inside = grid.cell_index(P[:, 0], P[:, 2])
     dep = np.flatnonzero(inside & c["deposit"][i, k])

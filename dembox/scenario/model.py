@@ -179,6 +179,7 @@ class AnalysisSpec:
     cell: float = 0.01                        # m, grid cell along x and z
     subsamples: int = 3                       # sample columns per cell side
     edge_density: float | None = None         # kg/m2, areal-mass-density threshold of the deposit
+    density_window: float | None = None       # m, side of the square window averaging that density
     join_distance: float | None = None        # m, deposit cells closer than this form one cluster
     min_cluster_fraction: float = 0.05        # clusters lighter than this fraction are outliers
     moving_speed: float = 0.01                # m/s, a body faster than this is still moving

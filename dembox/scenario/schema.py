@@ -42,7 +42,7 @@ MISSING = "nothing (the key is missing)"
 TOP_KEYS = ("format", "title", "simulation", "output", "materials", "interactions",
             "shapes", "bodies", "supports", "fills", "stages", "analysis")
 ANALYSIS_KEYS = ("origin", "downstream", "up", "surface", "release_box", "release_point", "release_stage",
-                 "cell", "subsamples", "edge_density", "join_distance", "min_cluster_fraction",
+                 "cell", "subsamples", "edge_density", "density_window", "join_distance", "min_cluster_fraction",
                  "moving_speed", "front_band")
 #: the [analysis] table does not change the simulation: left out of the canonical hash
 NOT_HASHED = ("analysis",)
@@ -1017,7 +1017,8 @@ def _parse_analysis(ctx: _Ctx, doc: dict, supports, containers: dict, stages) ->
             listed = ", ".join(f"'{n}'" for n in stage_names)
             raise ctx.err(key, f"the name of a stage: {listed}", f'"{name}"')
         kw["release_stage"] = name
-    for k, unit in (("cell", "m"), ("edge_density", "kg/m2"), ("moving_speed", "m/s"), ("front_band", "m")):
+    for k, unit in (("cell", "m"), ("edge_density", "kg/m2"), ("density_window", "m"), ("moving_speed", "m/s"),
+                    ("front_band", "m")):
         if k in t:
             kw[k] = _positive(ctx, t[k], f"{p}.{k}", f"a positive number ({unit})")
     if "join_distance" in t:
