@@ -197,7 +197,7 @@ def test_bodies_in_the_box_or_moving_are_left_out_and_counted(tmp_path):
     model = build_model(sc, allow_unstable_dt=True)
     vel = np.zeros((n, 3))
     vel[-1] = [0.0, -2.0, 0.0]                     # still falling
-    vel[0] = [0.005, 0.0, 0.0]                     # below moving_speed = 0.01 m/s
+    vel[0] = [0.03, 0.0, 0.0]                      # below moving_speed = 0.05 m/s
     a = metrics(tmp_path, doc, [(1.0, model.initial["pos"][:n], vel)])
     m = a.metrics
     assert (m["n_in_box"], m["n_moving"], m["n_deposit"]) == (1, 1, 100)

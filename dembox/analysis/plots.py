@@ -233,8 +233,12 @@ def compare_figures(datasets: dict, outdir) -> list:
         if "outline_z_min" not in ds:
             continue
         x = ds["x"].values
-        line, = a1.plot(x, ds["outline_z_max"].values, label=n)
-        a1.plot(x, ds["outline_z_min"].values, color=line.get_color())
+        zmax, zmin = ds["outline_z_max"].values, ds["outline_z_min"].values
+        ok = np.isfinite(zmax) & np.isfinite(zmin)
+        xs = x[ok]
+        # closed plan outline: the +z edge downstream, the -z edge back upstream
+        line, = a1.plot(np.concatenate([xs, xs[::-1], xs[:1]]),
+                        np.concatenate([zmax[ok], zmin[ok][::-1], zmax[ok][:1]]), label=n)
         a2.plot(x, ds["profile_top"].values, color=line.get_color(), label=n)
         a2.plot(x, ds["profile_surface_axis"].values, color="0.4", lw=0.6)
     a1.set_xlabel("x (m)")

@@ -182,7 +182,7 @@ class AnalysisSpec:
     density_window: float | None = None       # m, side of the square window averaging that density
     join_distance: float | None = None        # m, deposit cells closer than this form one cluster
     min_cluster_fraction: float = 0.05        # clusters lighter than this fraction are outliers
-    moving_speed: float = 0.01                # m/s, a body faster than this is still moving
+    moving_speed: float = 0.05                # m/s, a body faster than this is still moving
     front_band: float | None = None           # m, band behind the front for its material velocity
 
 
