@@ -280,10 +280,10 @@ def build_model(scenario, *, allow_unstable_dt: bool | None = None) -> Model:
     if not time_step.auto and time_step.dt > time_step.critical and not allow:
         raise TimeStepError(time_step)
     reach = geometry.core_radius[:nfree] + geometry.radius[:nfree]
-    # default skin: 6 % of the smallest circumradius (1 mm for the paper's bricks); measured
-    # on the 500-brick slope bench: 7.0 us/body-step at 1 mm against 16.3 at 4.3 mm (a larger
-    # skin lists many more candidate features than it saves in rebuilds)
-    skin = sim.skin if sim.skin is not None else 0.06 * float(np.min(reach))
+    # default skin: 12 % of the smallest circumradius (2.1 mm for the paper's bricks); measured
+    # on the 500-brick slope bench while piling, 1 thread: 1.42 us/body-step at 1 mm, 1.11 at
+    # 2 mm, 1.31 at 3 mm (more rebuilds below, more candidate features above; BENCHMARKS.md)
+    skin = sim.skin if sim.skin is not None else 0.12 * float(np.min(reach))
     return Model(scenario=scenario, geometry=geometry, law=law, shapes=shapes_all, body_names=names,
                  body_shape=shape_names, material_names=materials, initial=initial,
                  gravity=np.asarray(sim.gravity, float), time_step=time_step, skin=float(skin))

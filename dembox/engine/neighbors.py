@@ -31,7 +31,8 @@ from .geometry import closest_on_segment
 CELL_BITS = 21
 CELL_OFFSET = 1 << (CELL_BITS - 1)
 CELL_MASK = (1 << CELL_BITS) - 1
-PAIR_CHUNK = 16   # body pairs per parallel task (see loop.py for why chunks)
+PAIR_CHUNK = 16
+BODY_CHUNK = 32   # body pairs per parallel task (see loop.py for why chunks)
 
 
 @njit(cache=True, _nrt=False, inline='always')
@@ -63,79 +64,105 @@ def _support_near(i, j, geo, pos, wv, wn, skin):
     return True
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, _nrt=False, inline='always')
+def _free_pairs_of(i, geo, pos, reach, skin, cells, order, sorted_keys, write, base, pair_i, pair_j):
+    """Free partners j > i of body i within reach (27 cells around i; the three cells
+    of each (x, y) column have consecutive keys: one search per column)."""
+    nfree = sorted_keys.shape[0]
+    n = 0
+    for dx in range(-1, 2):
+        for dy in range(-1, 2):
+            lo = _cell_key(cells[i, 0] + dx, cells[i, 1] + dy, cells[i, 2] - 1)
+            hi = _cell_key(cells[i, 0] + dx, cells[i, 1] + dy, cells[i, 2] + 1)
+            for dz in range(-1, 2):
+                if hi - lo == 2:
+                    if dz > -1:
+                        break      # the whole column was scanned at dz = -1
+                    key = lo
+                    last = hi
+                else:              # the column wraps around the key space
+                    key = _cell_key(cells[i, 0] + dx, cells[i, 1] + dy, cells[i, 2] + dz)
+                    last = key
+                k = _lower_bound(sorted_keys, key)
+                while k < nfree and sorted_keys[k] <= last:
+                    j = order[k]
+                    k += 1
+                    if j <= i:
+                        continue
+                    r = reach[i] + reach[j] + skin
+                    ddx = pos[i, 0] - pos[j, 0]
+                    ddy = pos[i, 1] - pos[j, 1]
+                    ddz = pos[i, 2] - pos[j, 2]
+                    if ddx * ddx + ddy * ddy + ddz * ddz < r * r:
+                        if write:
+                            pair_i[base + n] = i
+                            pair_j[base + n] = j
+                        n += 1
+    if write and n > 1:
+        # free partners ascending (insertion sort of a short list)
+        for a in range(base + 1, base + n):
+            v = pair_j[a]
+            c = a - 1
+            while c >= base and pair_j[c] > v:
+                pair_j[c + 1] = pair_j[c]
+                c -= 1
+            pair_j[c + 1] = v
+    return n
+
+
+@njit(cache=True, _nrt=False)
+def _pairs_range(geo, pos, wv, wn, skin, active, reach, cells, order, sorted_keys, start, stop,
+                 write, offsets, counts, pair_i, pair_j):
+    nfree = geo.nfree
+    nbody = geo.radius.shape[0]
+    for i in range(start, stop):
+        base = offsets[i] if write else 0
+        n = 0
+        if nfree > 1:
+            n = _free_pairs_of(i, geo, pos, reach, skin, cells, order, sorted_keys, write, base,
+                               pair_i, pair_j)
+        for j in range(nfree, nbody):
+            if active[j] != 0 and _support_near(i, j, geo, pos, wv, wn, skin):
+                if write:
+                    pair_i[base + n] = i
+                    pair_j[base + n] = j
+                n += 1
+        if not write:
+            counts[i] = n
+
+
+@njit(cache=True, parallel=True, _nrt=False)
+def _pairs_all(geo, pos, wv, wn, skin, active, reach, cells, order, sorted_keys, write, offsets, counts,
+               pair_i, pair_j):
+    n = geo.nfree
+    for k in prange((n + BODY_CHUNK - 1) // BODY_CHUNK):
+        _pairs_range(geo, pos, wv, wn, skin, active, reach, cells, order, sorted_keys, k * BODY_CHUNK,
+                     min(n, (k + 1) * BODY_CHUNK), write, offsets, counts, pair_i, pair_j)
+
+
 def body_pairs(geo, pos, wv, wn, skin, active):
     """Sorted (i, j) pairs, i < j, of bodies that may touch before the next rebuild.
 
     active[b] = 0 takes body b out of the scene (a support removed by a stage)."""
-    nfree = geo.nfree
-    nbody = geo.radius.shape[0]
-    reach = geo.core_radius + geo.radius
-    max_reach = 0.0
-    for b in range(nfree):
-        max_reach = max(max_reach, reach[b])
-    cell = 2.0 * max_reach + skin
-    keys = np.empty(nfree, np.int64)
-    cells = np.empty((nfree, 3), np.int64)
-    for b in prange(nfree):
-        for k in range(3):
-            cells[b, k] = int(math.floor(pos[b, k] / cell))
-        keys[b] = _cell_key(cells[b, 0], cells[b, 1], cells[b, 2])
-    order = np.argsort(keys, kind="mergesort")
-    sorted_keys = keys[order]
+    nfree = int(geo.nfree)
+    reach = np.ascontiguousarray(geo.core_radius + geo.radius)
+    cell = 2.0 * float(np.max(reach[:nfree], initial=0.0)) + skin
+    cells = np.floor(pos[:nfree] / cell).astype(np.int64)
+    keys = ((((cells[:, 0] + CELL_OFFSET) & CELL_MASK) << (2 * CELL_BITS))
+            | (((cells[:, 1] + CELL_OFFSET) & CELL_MASK) << CELL_BITS)
+            | ((cells[:, 2] + CELL_OFFSET) & CELL_MASK))
+    order = np.argsort(keys, kind="stable")
+    sorted_keys = np.ascontiguousarray(keys[order])
     counts = np.zeros(nfree, np.int64)
-    use_cells = nfree > 1
-    for pass_ in range(2):
-        if pass_ == 1:
-            offsets = np.zeros(nfree + 1, np.int64)
-            for b in range(nfree):
-                offsets[b + 1] = offsets[b] + counts[b]
-            pair_i = np.empty(offsets[nfree], np.int64)
-            pair_j = np.empty(offsets[nfree], np.int64)
-        else:
-            offsets = np.zeros(1, np.int64)
-            pair_i = np.empty(0, np.int64)
-            pair_j = np.empty(0, np.int64)
-        for i in prange(nfree):
-            n = 0
-            base = offsets[i] if pass_ == 1 else 0
-            if use_cells:
-                for dx in range(-1, 2):
-                    for dy in range(-1, 2):
-                        for dz in range(-1, 2):
-                            key = _cell_key(cells[i, 0] + dx, cells[i, 1] + dy, cells[i, 2] + dz)
-                            k = _lower_bound(sorted_keys, key)
-                            while k < nfree and sorted_keys[k] == key:
-                                j = order[k]
-                                k += 1
-                                if j <= i:
-                                    continue
-                                r = reach[i] + reach[j] + skin
-                                ddx = pos[i, 0] - pos[j, 0]
-                                ddy = pos[i, 1] - pos[j, 1]
-                                ddz = pos[i, 2] - pos[j, 2]
-                                if ddx * ddx + ddy * ddy + ddz * ddz < r * r:
-                                    if pass_ == 1:
-                                        pair_i[base + n] = i
-                                        pair_j[base + n] = j
-                                    n += 1
-            if pass_ == 1 and n > 1:
-                # free partners ascending (insertion sort of a short list)
-                for a in range(base + 1, base + n):
-                    v = pair_j[a]
-                    c = a - 1
-                    while c >= base and pair_j[c] > v:
-                        pair_j[c + 1] = pair_j[c]
-                        c -= 1
-                    pair_j[c + 1] = v
-            for j in range(nfree, nbody):
-                if active[j] != 0 and _support_near(i, j, geo, pos, wv, wn, skin):
-                    if pass_ == 1:
-                        pair_i[base + n] = i
-                        pair_j[base + n] = j
-                    n += 1
-            if pass_ == 0:
-                counts[i] = n
+    empty = np.empty(0, np.int64)
+    _pairs_all(geo, pos, wv, wn, skin, active, reach, cells, order, sorted_keys, False, empty, counts,
+               empty, empty)
+    offsets = np.zeros(nfree + 1, np.int64)
+    np.cumsum(counts, out=offsets[1:])
+    pair_i = np.empty(int(offsets[nfree]), np.int64)
+    pair_j = np.empty(int(offsets[nfree]), np.int64)
+    _pairs_all(geo, pos, wv, wn, skin, active, reach, cells, order, sorted_keys, True, offsets, counts,
+               pair_i, pair_j)
     return pair_i, pair_j
 
 
@@ -176,16 +203,6 @@ def _box_gap2(x, y, z, lx, ly, lz, hx, hy, hz):
 
 
 @njit(cache=True, _nrt=False, inline='always')
-def _edge_in(e, dst, geo, wv, pos, rot):
-    """End points of edge e (of any body) in body dst's frame."""
-    a = geo.edges[e, 0]
-    c = geo.edges[e, 1]
-    ax, ay, az = _to_body(wv[a, 0], wv[a, 1], wv[a, 2], dst, pos, rot)
-    cx, cy, cz = _to_body(wv[c, 0], wv[c, 1], wv[c, 2], dst, pos, rot)
-    return ax, ay, az, cx, cy, cz
-
-
-@njit(cache=True, _nrt=False, inline='always')
 def _boxes_apart(ax, ay, az, cx, cy, cz, lx, ly, lz, hx, hy, hz, reach):
     """True when the bounding box of segment [a, c] is more than reach from the box
     [l, h] on some axis: the segment is then farther than reach from anything in the box."""
@@ -195,12 +212,13 @@ def _boxes_apart(ax, ay, az, cx, cy, cz, lx, ly, lz, hx, hy, hz, reach):
 
 
 @njit(cache=True, _nrt=False, inline='always')
-def _vertex_groups(src, dst, k_offset, side, i, j, geo, pos, rot, wv, reach, write,
+def _vertex_groups(src, dst, k_offset, side, i, j, geo, local, slot, reach, write, g_cap, f_cap,
                    g, f, g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type, f_index):
     """Groups of the vertices of body src against body dst; returns the new (g, f).
 
-    Works in dst's frame, where its features are fixed: a vertex farther than
-    reach from dst's core box is skipped at once; for the others the faces
+    Works in dst's frame, where its features are fixed (local[slot, k] holds
+    src's vertex k there): a vertex farther than reach from dst's core box is
+    skipped at once; for the others the faces
     (plane distance and distance outside the polygon), edges and vertices of
     dst within reach are listed."""
     bv = geo.body_vertices
@@ -208,7 +226,7 @@ def _vertex_groups(src, dst, k_offset, side, i, j, geo, pos, rot, wv, reach, wri
     reach2 = reach * reach
     for k in range(geo.vert_start[src + 1] - geo.vert_start[src]):
         v = geo.vert_start[src] + k
-        px, py, pz = _to_body(wv[v, 0], wv[v, 1], wv[v, 2], dst, pos, rot)
+        px, py, pz = local[slot, k, 0], local[slot, k, 1], local[slot, k, 2]
         if _box_gap2(px, py, pz, lx, ly, lz, hx, hy, hz) >= reach2:
             continue
         f0 = f
@@ -222,7 +240,7 @@ def _vertex_groups(src, dst, k_offset, side, i, j, geo, pos, rot, wv, reach, wri
                                                  + pz * geo.face_edge_normal[e, 2])
                 margin = max(margin, out)
             if margin < reach:
-                if write:
+                if write and f < f_cap:
                     f_type[f] = FEATURE_FACE
                     f_index[f] = face
                 f += 1
@@ -234,19 +252,19 @@ def _vertex_groups(src, dst, k_offset, side, i, j, geo, pos, rot, wv, reach, wri
             qy = bv[a, 1] + t * (bv[c, 1] - bv[a, 1]) - py
             qz = bv[a, 2] + t * (bv[c, 2] - bv[a, 2]) - pz
             if qx * qx + qy * qy + qz * qz < reach2:
-                if write:
+                if write and f < f_cap:
                     f_type[f] = FEATURE_EDGE
                     f_index[f] = e
                 f += 1
         for w in range(geo.vert_start[dst], geo.vert_start[dst + 1]):
             qx, qy, qz = bv[w, 0] - px, bv[w, 1] - py, bv[w, 2] - pz
             if qx * qx + qy * qy + qz * qz < reach2:
-                if write:
+                if write and f < f_cap:
                     f_type[f] = FEATURE_VERTEX
                     f_index[f] = w
                 f += 1
         if f > f0:
-            if write:
+            if write and g < g_cap:
                 g_i[g] = i
                 g_j[g] = j
                 g_key[g] = k_offset + k
@@ -260,16 +278,35 @@ def _vertex_groups(src, dst, k_offset, side, i, j, geo, pos, rot, wv, reach, wri
 
 
 @njit(cache=True, _nrt=False, inline='always')
-def pair_groups(i, j, geo, pos, rot, wv, skin, write, g, f,
+def _to_local(src, dst, geo, pos, rot, wv, local, slot):
+    """Vertices of body src in body dst's frame, into local[slot]."""
+    v0 = geo.vert_start[src]
+    for v in range(v0, geo.vert_start[src + 1]):
+        x, y, z = _to_body(wv[v, 0], wv[v, 1], wv[v, 2], dst, pos, rot)
+        local[slot, v - v0, 0] = x
+        local[slot, v - v0, 1] = y
+        local[slot, v - v0, 2] = z
+
+
+@njit(cache=True, _nrt=False, inline='always')
+def pair_groups(i, j, geo, pos, rot, wv, skin, local, write, g_cap, f_cap, g, f,
                 g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type, f_index):
-    """Count (write=False) or write the contact groups of the pair (i, j); returns the new (g, f)."""
+    """Count (write=False) or write the contact groups of the pair (i, j); returns the new (g, f).
+
+    local: scratch (2, max vertices per body, 3) for the vertices of each body in
+    the other's frame.  Groups are written only below index g_cap, features
+    below f_cap (the counts go on: the caller sees the overflow)."""
     reach = geo.radius[i] + geo.radius[j] + skin
-    nvi = geo.vert_start[i + 1] - geo.vert_start[i]
-    nvj = geo.vert_start[j + 1] - geo.vert_start[j]
+    vi0 = geo.vert_start[i]
+    vj0 = geo.vert_start[j]
+    nvi = geo.vert_start[i + 1] - vi0
+    nvj = geo.vert_start[j + 1] - vj0
     nej = geo.edge_start[j + 1] - geo.edge_start[j]
-    g, f = _vertex_groups(i, j, 0, SIDE_VERTEX_OF_I, i, j, geo, pos, rot, wv, reach, write,
+    _to_local(i, j, geo, pos, rot, wv, local, 0)
+    _to_local(j, i, geo, pos, rot, wv, local, 1)
+    g, f = _vertex_groups(i, j, 0, SIDE_VERTEX_OF_I, i, j, geo, local, 0, reach, write, g_cap, f_cap,
                           g, f, g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type, f_index)
-    g, f = _vertex_groups(j, i, nvi, SIDE_VERTEX_OF_J, i, j, geo, pos, rot, wv, reach, write,
+    g, f = _vertex_groups(j, i, nvi, SIDE_VERTEX_OF_J, i, j, geo, local, 1, reach, write, g_cap, f_cap,
                           g, f, g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type, f_index)
     # Edge-edge groups, in j's frame (where j's edges are fixed): an edge of i is
     # tried only if it comes within reach of j's core box, an edge of j only if it
@@ -283,14 +320,20 @@ def pair_groups(i, j, geo, pos, rot, wv, skin, write, g, f,
     mask = 0
     if use_mask:
         for eb in range(ej0, geo.edge_start[j + 1]):
-            bax, bay, baz, bcx, bcy, bcz = _edge_in(eb, i, geo, wv, pos, rot)
-            if not _boxes_apart(bax, bay, baz, bcx, bcy, bcz, ilx, ily, ilz, ihx, ihy, ihz, reach):
+            u = geo.edges[eb, 0] - vj0
+            w = geo.edges[eb, 1] - vj0
+            if not _boxes_apart(local[1, u, 0], local[1, u, 1], local[1, u, 2],
+                                local[1, w, 0], local[1, w, 1], local[1, w, 2],
+                                ilx, ily, ilz, ihx, ihy, ihz, reach):
                 mask |= 1 << (eb - ej0)
         if mask == 0:
             return g, f
     reach2 = reach * reach
     for ea in range(geo.edge_start[i], geo.edge_start[i + 1]):
-        ax, ay, az, cx, cy, cz = _edge_in(ea, j, geo, wv, pos, rot)
+        u = geo.edges[ea, 0] - vi0
+        w = geo.edges[ea, 1] - vi0
+        ax, ay, az = local[0, u, 0], local[0, u, 1], local[0, u, 2]
+        cx, cy, cz = local[0, w, 0], local[0, w, 1], local[0, w, 2]
         if _boxes_apart(ax, ay, az, cx, cy, cz, jlx, jly, jlz, jhx, jhy, jhz, reach):
             continue
         for eb in range(ej0, geo.edge_start[j + 1]):
@@ -298,8 +341,11 @@ def pair_groups(i, j, geo, pos, rot, wv, skin, write, g, f,
                 if (mask >> (eb - ej0)) & 1 == 0:
                     continue
             else:
-                bax, bay, baz, bcx, bcy, bcz = _edge_in(eb, i, geo, wv, pos, rot)
-                if _boxes_apart(bax, bay, baz, bcx, bcy, bcz, ilx, ily, ilz, ihx, ihy, ihz, reach):
+                u = geo.edges[eb, 0] - vj0
+                w = geo.edges[eb, 1] - vj0
+                if _boxes_apart(local[1, u, 0], local[1, u, 1], local[1, u, 2],
+                                local[1, w, 0], local[1, w, 1], local[1, w, 2],
+                                ilx, ily, ilz, ihx, ihy, ihz, reach):
                     continue
             b0 = geo.edges[eb, 0]
             b1 = geo.edges[eb, 1]
@@ -309,7 +355,7 @@ def pair_groups(i, j, geo, pos, rot, wv, skin, write, g, f,
                             max(b0x, b1x), max(b0y, b1y), max(b0z, b1z), reach):
                 continue
             if segment_segment_distance2(ax, ay, az, cx, cy, cz, b0x, b0y, b0z, b1x, b1y, b1z) < reach2:
-                if write:
+                if write and g < g_cap:
                     g_i[g] = i
                     g_j[g] = j
                     g_key[g] = nvi + nvj + (ea - geo.edge_start[i]) * nej + (eb - ej0)
@@ -323,51 +369,130 @@ def pair_groups(i, j, geo, pos, rot, wv, skin, write, g, f,
 
 
 @njit(cache=True, _nrt=False)
-def _groups_range(geo, pos, rot, wv, skin, pair_i, pair_j, start, stop, write, g_off, f_off, ng, nf,
+def _groups_chunk(geo, pos, rot, wv, skin, pair_i, pair_j, k, local, g_cap_chunk, f_cap_chunk, ng, nf, overflow,
                   g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type, f_index):
+    """Groups of the pairs of chunk k, written into the chunk's own slice of the scratch
+    arrays (g_cap_chunk groups, f_cap_chunk features); overflow[k] = 1 if they do not fit."""
+    start = k * PAIR_CHUNK
+    stop = min(pair_i.shape[0], start + PAIR_CHUNK)
+    g = k * g_cap_chunk
+    f = k * f_cap_chunk
+    g_end = g + g_cap_chunk
+    f_end = f + f_cap_chunk
     for p in range(start, stop):
-        g0 = g_off[p] if write else 0
-        f0 = f_off[p] if write else 0
-        g, f = pair_groups(pair_i[p], pair_j[p], geo, pos, rot, wv, skin, write, g0, f0,
-                           g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type, f_index)
-        if not write:
-            ng[p] = g
-            nf[p] = f
+        g1, f1 = pair_groups(pair_i[p], pair_j[p], geo, pos, rot, wv, skin, local, True, g_end, f_end, g, f,
+                             g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type, f_index)
+        ng[p] = g1 - g
+        nf[p] = f1 - f
+        g = g1
+        f = f1
+    overflow[k] = 1 if (g > g_end or f > f_end) else 0
 
 
 @njit(cache=True, parallel=True, _nrt=False)
-def _pair_groups_all(geo, pos, rot, wv, skin, pair_i, pair_j, write, g_off, f_off, ng, nf,
-                     g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type, f_index):
-    n = pair_i.shape[0]
-    for k in prange((n + PAIR_CHUNK - 1) // PAIR_CHUNK):
-        _groups_range(geo, pos, rot, wv, skin, pair_i, pair_j, k * PAIR_CHUNK, min(n, (k + 1) * PAIR_CHUNK),
-                      write, g_off, f_off, ng, nf,
-                      g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type, f_index)
+def _groups_to_scratch(geo, pos, rot, wv, skin, pair_i, pair_j, local, g_cap_chunk, f_cap_chunk, ng, nf,
+                       overflow, g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type, f_index):
+    for k in prange(overflow.shape[0]):
+        _groups_chunk(geo, pos, rot, wv, skin, pair_i, pair_j, k, local[k], g_cap_chunk, f_cap_chunk, ng, nf,
+                      overflow, g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type, f_index)
 
 
-def build_groups(geo, pos, rot, wv, skin, pair_i, pair_j):
+@njit(cache=True, _nrt=False)
+def _place_chunk(geo, pos, rot, wv, skin, pair_i, pair_j, k, local, g_cap_chunk, f_cap_chunk, overflow,
+                 g_off, f_off, sg, sf, out_g, out_f):
+    """Chunk k's groups at their final offsets: copied from the scratch, or, if they
+    overflowed it, computed again in place.  sg / out_g: the 8 group fields
+    (i, j, key, side, vertex, other, feature start, feature stop) as rows;
+    sf / out_f: the 2 feature fields."""
+    start = k * PAIR_CHUNK
+    stop = min(pair_i.shape[0], start + PAIR_CHUNK)
+    big = 1 << 62
+    if overflow[k] != 0:
+        for p in range(start, stop):
+            pair_groups(pair_i[p], pair_j[p], geo, pos, rot, wv, skin, local, True, big, big, g_off[p], f_off[p],
+                        out_g[0], out_g[1], out_g[2], out_g[3], out_g[4], out_g[5], out_g[6], out_g[7],
+                        out_f[0], out_f[1])
+        return
+    n_g = g_off[stop] - g_off[start]
+    n_f = f_off[stop] - f_off[start]
+    src_g = k * g_cap_chunk
+    src_f = k * f_cap_chunk
+    shift = f_off[start] - src_f
+    for q in range(n_g):
+        for r in range(6):
+            out_g[r, g_off[start] + q] = sg[r, src_g + q]
+        out_g[6, g_off[start] + q] = sg[6, src_g + q] + shift
+        out_g[7, g_off[start] + q] = sg[7, src_g + q] + shift
+    for q in range(n_f):
+        out_f[0, f_off[start] + q] = sf[0, src_f + q]
+        out_f[1, f_off[start] + q] = sf[1, src_f + q]
+
+
+@njit(cache=True, parallel=True, _nrt=False)
+def _place_groups(geo, pos, rot, wv, skin, pair_i, pair_j, local, g_cap_chunk, f_cap_chunk, overflow,
+                  g_off, f_off, sg, sf, out_g, out_f):
+    for k in prange(overflow.shape[0]):
+        _place_chunk(geo, pos, rot, wv, skin, pair_i, pair_j, k, local[k], g_cap_chunk, f_cap_chunk, overflow,
+                     g_off, f_off, sg, sf, out_g, out_f)
+
+
+class GroupWorkspace:
+    """Scratch arrays of build_groups kept between rebuilds, and the per-pair capacity
+    of the scratch, adapted to the last rebuild (more only costs memory; too little
+    only makes the overflowing chunks be computed twice)."""
+
+    def __init__(self):
+        self.groups_per_pair = 8
+        self.features_per_pair = 16
+        self.sg = np.empty((8, 0), np.int64)
+        self.sf = np.empty((2, 0), np.int64)
+
+    def scratch(self, n_chunks):
+        g_cap = PAIR_CHUNK * self.groups_per_pair
+        f_cap = PAIR_CHUNK * self.features_per_pair
+        if self.sg.shape[1] < n_chunks * g_cap:
+            self.sg = np.empty((8, int(1.25 * n_chunks * g_cap) + g_cap), np.int64)
+        if self.sf.shape[1] < n_chunks * f_cap:
+            self.sf = np.empty((2, int(1.25 * n_chunks * f_cap) + f_cap), np.int64)
+        return g_cap, f_cap, self.sg, self.sf
+
+    def adapt(self, n_pairs, n_groups, n_features):
+        if n_pairs > 0:
+            self.groups_per_pair = max(4, int(math.ceil(1.5 * n_groups / n_pairs)) + 2)
+            self.features_per_pair = max(8, int(math.ceil(1.5 * n_features / n_pairs)) + 4)
+
+
+def build_groups(geo, pos, rot, wv, skin, pair_i, pair_j, workspace=None):
     """All contact groups of the listed body pairs, sorted by (i, j, key).
 
-    Two passes over the pairs (count, then write at the counted offsets); the
-    kernels run without reference counting (they allocate nothing)."""
+    One pass over the pairs writes each chunk's groups into its own slice of a
+    scratch; a second pass copies them to their final offsets (or computes
+    again the rare chunks that did not fit).  The kernels run without
+    reference counting (they allocate nothing)."""
+    ws = workspace if workspace is not None else GroupWorkspace()
     npairs = pair_i.shape[0]
+    n_chunks = (npairs + PAIR_CHUNK - 1) // PAIR_CHUNK
+    max_nv = int(np.max(np.diff(geo.vert_start))) if geo.vert_start.shape[0] > 1 else 1
+    local = np.empty((n_chunks, 2, max_nv, 3))
     ng = np.zeros(npairs, np.int64)
     nf = np.zeros(npairs, np.int64)
-    dummy = np.empty(0, np.int64)
-    _pair_groups_all(geo, pos, rot, wv, skin, pair_i, pair_j, False, dummy, dummy, ng, nf,
-                     dummy, dummy, dummy, dummy, dummy, dummy, dummy, dummy, dummy, dummy)
+    overflow = np.zeros(n_chunks, np.int64)
+    g_cap, f_cap, sg, sf = ws.scratch(n_chunks)
+    _groups_to_scratch(geo, pos, rot, wv, skin, pair_i, pair_j, local, g_cap, f_cap, ng, nf, overflow,
+                       sg[0], sg[1], sg[2], sg[3], sg[4], sg[5], sg[6], sg[7], sf[0], sf[1])
     g_off = np.zeros(npairs + 1, np.int64)
     f_off = np.zeros(npairs + 1, np.int64)
     np.cumsum(ng, out=g_off[1:])
     np.cumsum(nf, out=f_off[1:])
     G = int(g_off[npairs])
     F = int(f_off[npairs])
-    g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe = (np.empty(G, np.int64) for _ in range(8))
-    f_type = np.empty(F, np.int64)
-    f_index = np.empty(F, np.int64)
-    _pair_groups_all(geo, pos, rot, wv, skin, pair_i, pair_j, True, g_off, f_off, ng, nf,
-                     g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type, f_index)
-    return g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type, f_index
+    out_g = np.empty((8, G), np.int64)
+    out_f = np.empty((2, F), np.int64)
+    _place_groups(geo, pos, rot, wv, skin, pair_i, pair_j, local, g_cap, f_cap, overflow, g_off, f_off,
+                  sg, sf, out_g, out_f)
+    ws.adapt(npairs, G, F)
+    return (out_g[0], out_g[1], out_g[2], out_g[3], out_g[4], out_g[5], out_g[6], out_g[7],
+            out_f[0], out_f[1])
 
 
 @njit(cache=True)

@@ -66,6 +66,7 @@ class Simulation:
         # threads pay off from a few dozen bodies; below, the serial kernels (same results)
         self.parallel = model.nfree >= PARALLEL_MIN_BODIES
         self.law = model.law
+        self.group_workspace = neighbors.GroupWorkspace()
 
     # ------------------------------------------------------------------ scene changes
     def remove_supports(self, names) -> None:
@@ -104,7 +105,7 @@ class Simulation:
                                               self.active)
         (g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type,
          f_index) = neighbors.build_groups(geo, st.pos, st.rot, st.world_vertices, self.skin,
-                                           pair_i, pair_j)
+                                           pair_i, pair_j, self.group_workspace)
         new = empty_contacts(g_i.shape[0])
         for name, arr in (("body_i", g_i), ("body_j", g_j), ("key", g_key), ("side", g_side),
                           ("vertex", g_vertex), ("other", g_other), ("feat_start", g_fs),
