@@ -31,15 +31,24 @@ class Frame:
     axes: np.ndarray          # (3, 3) rows: x, y, z unit vectors in world coordinates
 
     def to_frame(self, points) -> np.ndarray:
-        return (np.asarray(points, float) - self.origin) @ self.axes.T
+        return _apply(self.axes, np.asarray(points, float) - self.origin)
 
     def rotate(self, vectors) -> np.ndarray:
-        return np.asarray(vectors, float) @ self.axes.T
+        return _apply(self.axes, np.asarray(vectors, float))
 
     def describe(self) -> str:
         f = (lambda v: "[" + ", ".join(f"{x + 0.0:.6g}" for x in v) + "]")   # + 0.0: no "-0"
         return (f"origin {f(self.origin)} m (world); x = {f(self.axes[0])} (downstream), "
                 f"y = {f(self.axes[1])} (up), z = {f(self.axes[2])} (across); world coordinates")
+
+
+def _apply(A: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """v @ A.T for (..., 3) arrays, component by component (much faster than a matmul with
+    an inner dimension of 3 on large arrays)."""
+    out = np.empty(v.shape, float)
+    for k in range(3):
+        out[..., k] = v[..., 0] * A[k, 0] + v[..., 1] * A[k, 1] + v[..., 2] * A[k, 2]
+    return out
 
 
 def make_frame(origin, downstream, up) -> Frame:

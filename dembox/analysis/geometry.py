@@ -141,15 +141,30 @@ def supports(run) -> tuple[BodyGeometry, np.ndarray, np.ndarray]:
             np.asarray(sup["orientation"], float).reshape(n, 4))
 
 
+def _rotate_all(R: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """R[b] @ v[b, k] for (n, 3, 3) R and (n, m, 3) v, component by component."""
+    out = np.empty(v.shape, float)
+    for i in range(3):
+        out[..., i] = (R[:, None, i, 0] * v[..., 0] + R[:, None, i, 1] * v[..., 1] + R[:, None, i, 2] * v[..., 2])
+    return out
+
+
 def posed(geo: BodyGeometry, positions: np.ndarray, quats: np.ndarray, frame) -> tuple[np.ndarray, np.ndarray]:
     """(vertices, normals) of every body placed at (positions, quats), world -> analysis
     frame (frame.to_frame for points, frame.rotate for directions)."""
     R = quat_to_matrix(np.asarray(quats, float).reshape(-1, 4))
     R = R.reshape(-1, 3, 3)
+    P = np.asarray(positions, float).reshape(-1, 3)
     nv = np.diff(geo.vert_start)
     nf = np.diff(geo.face_start)
+    n = geo.n
+    if n and np.all(nv == nv[0]) and np.all(nf == nf[0]):
+        # all bodies alike (the usual case): no repeated rotation matrices
+        world = (P[:, None, :] + _rotate_all(R, geo.vertices.reshape(n, nv[0], 3))).reshape(-1, 3)
+        nworld = _rotate_all(R, geo.normals.reshape(n, nf[0], 3)).reshape(-1, 3)
+        return frame.to_frame(world), frame.rotate(nworld)
     Rv = np.repeat(R, nv, axis=0)
-    Pv = np.repeat(np.asarray(positions, float).reshape(-1, 3), nv, axis=0)
+    Pv = np.repeat(P, nv, axis=0)
     world = Pv + np.einsum("nij,nj->ni", Rv, geo.vertices)
     Rf = np.repeat(R, nf, axis=0)
     nworld = np.einsum("nij,nj->ni", Rf, geo.normals)
@@ -186,7 +201,7 @@ def _clip(alpha, beta, lo, hi):
 
 
 @njit(cache=True)
-def _column(x, z, V, vs, E, es, FO, FV, fs, N, d, M, c, closed, r, b):
+def _column(x, z, V, vs, E, es, EU, EL, FO, FV, fs, N, d, M, c, closed, r, b):
     """(bottom, top) of the column of body b through (x, z); bottom > top when the line misses."""
     big = 1e300
     bot, top = big, -big
@@ -205,12 +220,10 @@ def _column(x, z, V, vs, E, es, FO, FV, fs, N, d, M, c, closed, r, b):
     # edge cylinders (the part whose projection falls within the edge)
     for e in range(es[b], es[b + 1]):
         a = v0 + E[e, 0]
-        bb = v0 + E[e, 1]
-        ux, uy, uz = V[bb, 0] - V[a, 0], V[bb, 1] - V[a, 1], V[bb, 2] - V[a, 2]
-        L = np.sqrt(ux * ux + uy * uy + uz * uz)
+        L = EL[e]
         if L <= 0.0:
             continue
-        ux, uy, uz = ux / L, uy / L, uz / L
+        ux, uy, uz = EU[e, 0], EU[e, 1], EU[e, 2]
         wx, wy, wz = x - V[a, 0], -V[a, 1], z - V[a, 2]      # p0 - a with p0 = (x, 0, z)
         wu = wx * ux + wy * uy + wz * uz
         Ax, Ay, Az = wx - wu * ux, wy - wu * uy, wz - wu * uz
@@ -262,6 +275,23 @@ def _column(x, z, V, vs, E, es, FO, FV, fs, N, d, M, c, closed, r, b):
 
 
 @njit(cache=True)
+def _edge_data(V, vs, E, es, nbody):
+    """Unit direction and length of every edge."""
+    EU = np.zeros((E.shape[0], 3))
+    EL = np.zeros(E.shape[0])
+    for b in range(nbody):
+        for e in range(es[b], es[b + 1]):
+            a = vs[b] + E[e, 0]
+            bb = vs[b] + E[e, 1]
+            ux, uy, uz = V[bb, 0] - V[a, 0], V[bb, 1] - V[a, 1], V[bb, 2] - V[a, 2]
+            L = np.sqrt(ux * ux + uy * uy + uz * uz)
+            EL[e] = L
+            if L > 0.0:
+                EU[e, 0], EU[e, 1], EU[e, 2] = ux / L, uy / L, uz / L
+    return EU, EL
+
+
+@njit(cache=True)
 def _face_data(V, vs, FO, FV, fs, N, nbody):
     """Plane offsets d_f = n . a0 and, per polygon edge, the inward in-plane normal m and
     its offset c = m . a (face_vertex local to each body)."""
@@ -298,6 +328,7 @@ def _rasterize(V, vs, E, es, FO, FV, fs, N, closed, radius, rho, lo, hi, x0, z0,
     and the body whose top is the highest (-1 where none)."""
     nbody = radius.shape[0]
     d, M, c = _face_data(V, vs, FO, FV, fs, N, nbody)
+    EU, EL = _edge_data(V, vs, E, es, nbody)
     for b in range(nbody):
         i0 = max(0, int(np.floor((lo[b, 0] - x0) / h - 0.5)))
         i1 = min(nsx - 1, int(np.ceil((hi[b, 0] - x0) / h - 0.5)))
@@ -307,7 +338,7 @@ def _rasterize(V, vs, E, es, FO, FV, fs, N, closed, radius, rho, lo, hi, x0, z0,
             x = x0 + (i + 0.5) * h
             for k in range(k0, k1 + 1):
                 z = z0 + (k + 0.5) * h
-                bt, tp = _column(x, z, V, vs, E, es, FO, FV, fs, N, d, M, c, closed, radius[b], b)
+                bt, tp = _column(x, z, V, vs, E, es, EU, EL, FO, FV, fs, N, d, M, c, closed, radius[b], b)
                 if bt <= tp:
                     if tp > top[i, k]:
                         top[i, k] = tp
