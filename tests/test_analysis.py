@@ -361,8 +361,13 @@ def test_the_analysis_table_is_validated():
         assert fragment in str(info.value), (table, str(info.value))
     ok = scenario(dict(doc, analysis={"surface": ["fl*"], "cell": 0.02, "up": [0, 1, 0]}))
     assert ok.analysis.surface == ("floor",) and ok.analysis.cell == 0.02
-    # the table does not change the simulation: the canonical hash (resume, packings) ignores it
+    # the table does not change the simulation: the canonical hash (resume) and the keys of
+    # saved packings ignore it
     assert ok.canonical_hash == scenario(doc).canonical_hash
+    from dembox.stages import packing_key
+    plain = scenario(doc)
+    model = build_model(plain, allow_unstable_dt=True)
+    assert packing_key(ok, model, 0) == packing_key(plain, model, 0)
 
 
 # ----------------------------------------------------------------------------- VTK
