@@ -35,7 +35,7 @@ from .geometry import rasterize
 #: flags of the cells (the NetCDF variable `cell_class`)
 EMPTY, SPARSE, DEPOSIT, OUTLIER = 0, 1, 2, 3
 CELL_CLASSES = {EMPTY: "empty", SPARSE: "below_edge_density", DEPOSIT: "deposit", OUTLIER: "outlier_cluster"}
-MAX_CELLS = 4_000_000
+MAX_CELLS = 1_000_000
 
 
 class GridError(ValueError):
