@@ -254,7 +254,6 @@ def build_model(scenario, *, allow_unstable_dt: bool | None = None) -> Model:
         inv_inertia = np.where(np.isfinite(inertia), 1.0 / inertia, 0.0)
 
     feats = assemble_features(body_shapes)
-    vert_start, edge_start, face_start = feats["vert_start"], feats["edge_start"], feats["face_start"]
     core_radius = np.array([float(np.max(np.linalg.norm(np.asarray(s.vertices, float).reshape(-1, 3),
                                                          axis=1))) if s.nv else 0.0
                             for s in body_shapes])

@@ -77,8 +77,9 @@ def test_info_closes_the_budget_from_the_last_stage_that_changed_gravity(tmp_pat
     assert list(ref["stage"]) == [0, 1]                         # 'same' takes no new reference
     assert list(ref["step"]) == [0, boundary] and list(ref["first_row_step"]) == [0, boundary + 1]
     i = int(np.argmin(abs(snaps["time"] - ref["time"][1])))
-    assert ref["potential"][1] == pytest.approx(-mass * (snaps["position"][i, 0] @ np.array([0.0, -30.0, 0.0])), rel=1e-12)
-    assert e["potential"][i] == pytest.approx(-mass * (snaps["position"][i, 0] @ np.array([0.0, -9.81, 0.0])), rel=1e-12)
+    pos = snaps["position"][i, 0]
+    assert ref["potential"][1] == pytest.approx(-mass * (pos @ np.array([0.0, -30.0, 0.0])), rel=1e-12)
+    assert e["potential"][i] == pytest.approx(-mass * (pos @ np.array([0.0, -9.81, 0.0])), rel=1e-12)
     assert c["source"] == "energy_reference"
     assert np.all(c["segment"][snaps["time"] <= ref["time"][1] + 1e-12] == 0)
     assert np.all(c["segment"][snaps["time"] > ref["time"][1] + 1e-12] == 1)
