@@ -160,13 +160,27 @@ def metrics_dict(ds: xr.Dataset) -> dict:
     return out
 
 
+def _clean(v):
+    """JSON-ready: NaN and infinities become null, numpy scalars plain numbers."""
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    if isinstance(v, np.generic):
+        v = v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
 def metrics_json(ds: xr.Dataset, extra: dict | None = None) -> str:
+    """The metrics and the main attributes as JSON (null where a value is not available)."""
     d = {"title": ds.attrs.get("title", ""), "source": ds.attrs.get("source", ""),
          "snapshot_time_s": ds.attrs.get("snapshot_time_s"), "release_time_s": ds.attrs.get("release_time_s"),
-         "metrics": metrics_dict(ds)}
+         "snapshot_is_final": bool(ds.attrs.get("snapshot_is_final", 0)), "metrics": metrics_dict(ds)}
     if extra:
         d.update(extra)
-    return json.dumps(d, indent=2, allow_nan=False, default=lambda x: None)
+    return json.dumps(_clean(d), indent=2, allow_nan=False)
 
 
 _LABELS = {"L": "L   deposit length", "R": "R   run-out", "W": "W   width", "H": "H   max thickness",
