@@ -9,8 +9,12 @@ and flow down onto the horizontal plate.  After a warm-up (`--warmup` s of
 simulated time, the first compilation excluded) the engine advances
 `--window` s; we print the median over `--repeat` windows of: microseconds per
 body-step, body-steps per second, contacts per body, the share of wall time
-spent rebuilding the Verlet lists, rebuilds per 1000 steps, and the peak
-resident memory of the process.
+spent rebuilding the Verlet lists (broad phase and candidate features: the
+detection that is not done every step), rebuilds per 1000 steps, the peak
+resident memory of the process, and, from a few hundred steps replayed kernel
+by kernel, the microseconds per body-step of the motion (drift, kick,
+displacement check), of the contacts (narrow phase and contact laws, one fused
+kernel) and of the force sums.
 """
 from __future__ import annotations
 
@@ -33,20 +37,25 @@ BRICK = (0.031, 0.015, 0.008)
 
 
 def slope_scenario(n: int, seed: int = 1, dt: float | str = "auto", skin: float | None = None) -> dict:
-    """n bricks on a lattice above a 45° plate joined to a horizontal plate at x = 0."""
+    """n bricks on a lattice above a 45° plate joined to a horizontal plate at x = 0.
+
+    The lattice has 8 rows along the slope and 8 layers; its width across the
+    slope grows with n, so that every n flows the same way per brick (the same
+    depth, the same collisions): the cost per body-step at different n then
+    measures the scaling of the engine, not a different flow."""
     rng = np.random.default_rng(seed)
     spacing = 0.036
-    across = max(1, int(round(math.sqrt(n / 4))))    # columns across the slope (z)
-    along = 4                                         # rows along the slope
-    layers = math.ceil(n / (across * along))
+    along = 8                                         # rows along the slope
+    layers = 8
+    across = max(1, math.ceil(n / (along * layers)))  # columns across the slope (z)
     bodies = []
     s = math.sqrt(0.5)
     down = np.array([s, -s, 0.0])       # down the slope
     normal = np.array([s, s, 0.0])      # out of the slope
     base = np.array([-0.6, 0.6, 0.0])   # a point of the slope
     for k in range(n):
-        layer, rest = divmod(k, across * along)
-        row, col = divmod(rest, across)
+        col, rest = divmod(k, along * layers)         # fill column by column across the slope
+        layer, row = divmod(rest, along)
         p = (base + down * (row * spacing) + normal * (0.03 + layer * spacing)
              + np.array([0.0, 0.0, (col - (across - 1) / 2) * spacing]))
         p += rng.uniform(-0.002, 0.002, 3)
@@ -72,6 +81,37 @@ def slope_scenario(n: int, seed: int = 1, dt: float | str = "auto", skin: float 
             {"name": "runout", "type": "rectangle", "material": "forex", "origin": [0.0, 0.0, -width / 2],
              "u": [3.0, 0.0, 0.0], "v": [0.0, 0.0, width], "radius": 0.001}],
     }
+
+
+def step_phases(sim, n_steps: int) -> dict:
+    """Seconds per body-step of each phase of a step (no rebuild in between: the
+    lists of the current state), from the kernels of loop.advance called one by one:
+    motion (drift, kick, displacement check) and contacts (narrow phase: the
+    closest candidate feature of every group, and the contact laws; fused in one
+    kernel), force sums."""
+    from dembox.engine import loop
+
+    geo, st, c, f, law = sim.model.geometry, sim.state, sim.contacts_, sim.features, sim.law
+    par = sim.parallel
+    t = {"motion": 0.0, "contacts": 0.0, "sums": 0.0}
+    snapshot = sim.checkpoint()
+    for _ in range(n_steps):
+        t0 = time.perf_counter()
+        loop.drift(geo, st, sim.dt, par)
+        t1 = time.perf_counter()
+        loop.evaluate_contacts(geo, law, st, c, f, sim.dt, par)
+        t2 = time.perf_counter()
+        loop.accumulate_forces(geo, st, c, sim.body_start, sim.body_groups, par)
+        t3 = time.perf_counter()
+        loop.kick_and_check(geo, st, sim.model.gravity, sim.dt, sim.flags, sim.ref_pos, sim.ref_quat,
+                            sim.moved, par)
+        t4 = time.perf_counter()
+        t["motion"] += (t1 - t0) + (t4 - t3)
+        t["contacts"] += t2 - t1
+        t["sums"] += t3 - t2
+    sim.restore(snapshot)
+    n = sim.model.nfree
+    return {f"us_{k}": 1e6 * v / (n_steps * n) for k, v in t.items()}
 
 
 def measure(n: int, threads: int, warmup: float, window: float, repeat: int, skin=None):
@@ -109,6 +149,8 @@ def measure(n: int, threads: int, warmup: float, window: float, repeat: int, ski
                      "rebuild_share": rebuild_time[0] / wall,
                      "rebuilds_per_1000_steps": 1000.0 * (sim.rebuilds - r0) / steps})
     med = {k: statistics.median(r[k] for r in rows) for k in rows[0]}
+    # where a step's time goes, outside the lists: the kernels of one step called one by one
+    med.update(step_phases(sim, min(steps, 400)))
     med["peak_rss_MB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     med["dt"] = dt
     med["t_end"] = sim.time
@@ -130,14 +172,15 @@ def main(argv=None):
     measure(20, 1, 0.001, 0.001, 1)
     print(f"{'bricks':>7} {'threads':>7} {'us/body-step':>13} {'body-steps/s':>13} {'contacts/body':>13} "
           f"{'rebuild %':>9} {'rebuilds/1000':>13} {'peak MB':>8} {'dt':>9} {'t_end':>6} {'groups/body':>11} "
-          f"{'feats/body':>10}")
+          f"{'feats/body':>10} {'motion':>7} {'contacts':>8} {'sums':>6}")
     for n in args.bricks:
         for th in args.threads:
             m = measure(n, th, args.warmup, args.window, args.repeat, args.skin)
             print(f"{n:7d} {th:7d} {m['us_per_body_step']:13.3f} {m['body_steps_per_s']:13.3e} "
                   f"{m['contacts_per_body']:13.2f} {100 * m['rebuild_share']:9.1f} "
                   f"{m['rebuilds_per_1000_steps']:13.1f} {m['peak_rss_MB']:8.0f} {m['dt']:9.2e} "
-                  f"{m['t_end']:6.3f} {m['groups_per_body']:11.1f} {m['features_per_body']:10.1f}", flush=True)
+                  f"{m['t_end']:6.3f} {m['groups_per_body']:11.1f} {m['features_per_body']:10.1f} "
+                  f"{m['us_motion']:7.3f} {m['us_contacts']:8.3f} {m['us_sums']:6.3f}", flush=True)
 
 
 if __name__ == "__main__":

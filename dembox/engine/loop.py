@@ -474,6 +474,26 @@ def displacement_since_rebuild(geo, st, ref_pos, ref_quat, dt, out, parallel):
         _displacement_range(geo, st, ref_pos, ref_quat, dt, out, 0, n)
 
 
+@njit(cache=True, _nrt=False)
+def _kick_check_range(geo, st, gravity, dt, flags, ref_pos, ref_quat, moved, start, stop):
+    for b in range(start, stop):
+        _kick_body(geo, st, gravity, dt, True, flags, b)
+        moved[b] = _displacement_body(geo, st, ref_pos, ref_quat, dt, b)
+
+
+@njit(cache=True, parallel=True, _nrt=False)
+def kick_and_check(geo, st, gravity, dt, flags, ref_pos, ref_quat, moved, parallel):
+    """kick (step 5) and displacement_since_rebuild in one pass over the bodies
+    (one parallel region less per step)."""
+    n = geo.nfree
+    if parallel:
+        for k in prange(n_chunks(n)):
+            _kick_check_range(geo, st, gravity, dt, flags, ref_pos, ref_quat, moved, k * CHUNK,
+                              min(n, (k + 1) * CHUNK))
+    else:
+        _kick_check_range(geo, st, gravity, dt, flags, ref_pos, ref_quat, moved, 0, n)
+
+
 @njit(cache=True, _nrt=False, inline='always')
 def _displacement_body(geo, st, ref_pos, ref_quat, dt, b):
     d2 = 0.0
@@ -491,8 +511,9 @@ def advance(geo, law, st, c, feats, body_start, body_groups, ref_pos, ref_quat, 
             n_steps, counts, flags, moved, parallel):
     """Run up to n_steps steps; counts[0] is the step counter.
 
-    parallel: use the multi-threaded kernels (worth it from a few dozen bodies;
-    the serial twins give bit-identical results).
+    parallel: run the kernels on all threads (worth it from a few dozen bodies;
+    parallel=False runs the same kernels on the calling thread, with
+    bit-identical results).
 
     Returns (status, steps_done): STATUS_REBUILD after a step when the next
     drift would take some body more than skin / 2 from where it was at the last
@@ -504,12 +525,11 @@ def advance(geo, law, st, c, feats, body_start, body_groups, ref_pos, ref_quat, 
         drift(geo, st, dt, parallel)
         evaluate_contacts(geo, law, st, c, feats, dt, parallel)
         accumulate_forces(geo, st, c, body_start, body_groups, parallel)
-        kick(geo, st, gravity, dt, True, flags, parallel)
+        kick_and_check(geo, st, gravity, dt, flags, ref_pos, ref_quat, moved, parallel)
         counts[0] += 1
         for b in range(nfree):
             if flags[b] != 0:
                 return STATUS_NONFINITE, s + 1
-        displacement_since_rebuild(geo, st, ref_pos, ref_quat, dt, moved, parallel)
         for b in range(nfree):
             if moved[b] > limit:
                 return STATUS_REBUILD, s + 1
