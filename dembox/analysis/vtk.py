@@ -183,6 +183,17 @@ def read_polydata(path) -> dict:
 def posed_mesh(mesh_list, positions, quats) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """All bodies' meshes placed: (points, connectivity, offsets, body index of each polygon)."""
     R = quat_to_matrix(np.asarray(quats, float).reshape(-1, 4)).reshape(-1, 3, 3)
+    n = len(mesh_list)
+    if n and all(m is mesh_list[0] for m in mesh_list):
+        # all bodies alike: one mesh, repeated
+        p, polys = mesh_list[0]
+        from .geometry import _rotate_all
+        pts = np.asarray(positions, float)[:, None, :] + _rotate_all(R, np.broadcast_to(p, (n,) + p.shape))
+        one = np.concatenate(polys)
+        conn = (one[None, :] + p.shape[0] * np.arange(n)[:, None]).reshape(-1)
+        sizes = np.tile([len(q) for q in polys], n)
+        owner = np.repeat(np.arange(n, dtype=np.int32), len(polys))
+        return pts.reshape(-1, 3), conn, np.cumsum(sizes), owner
     pts, conn, sizes, owner = [], [], [], []
     base = 0
     for b, (p, polys) in enumerate(mesh_list):
