@@ -118,3 +118,28 @@ def test_info_on_a_run_file_without_energy_references(tmp_path):
     assert fc["error"] == exact["error"]
     r = CliRunner().invoke(main, ["info", str(old)])
     assert r.exit_code == 0 and "older run file" in r.output
+
+
+def test_a_run_reusing_a_packing_records_the_same_energy_references(tmp_path, monkeypatch):
+    """The reference in force when a saved packing is loaded is recorded again, so that the
+    budget of a run that reuses the packing closes exactly as that of the run that made it."""
+    import numpy as np
+
+    from dembox.analysis.energy import final_closure
+    from dembox.store import read_run
+    from test_stages import run, staged_doc
+
+    monkeypatch.chdir(tmp_path)
+    doc = staged_doc([{"name": "drop", "duration": 0.03, "save_state": "pack.h5"},
+                      {"name": "heavy", "duration": 0.03, "gravity": [0.0, -30.0, 0.0]}])
+    doc["bodies"][0]["position"] = [0.0, 0.05, 0.0]
+    run(doc, tmp_path, "first.h5")
+    run(doc, tmp_path, "second.h5")
+    with read_run(tmp_path / "first.h5") as a, read_run(tmp_path / "second.h5") as b:
+        assert "reused_packing" in b.attrs and "reused_packing" not in a.attrs
+        ra, rb = a.series("energy_reference"), b.series("energy_reference")
+        for k in ("step", "stage", "total", "potential"):
+            assert np.array_equal(ra[k], rb[k]), k
+        assert list(rb["first_row_step"]) == [int(b.series("stages")["end_step"][0]),
+                                              int(b.series("stages")["end_step"][0]) + 1]
+        assert final_closure(a)["error"] == final_closure(b)["error"]
