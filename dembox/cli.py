@@ -179,7 +179,8 @@ def info(runfile, rebound, as_json):
             out["energy_final"] = {k: float(v[0]) for k, v in e.items() if k != "time"}
             from .analysis.energy import final_closure
             c = final_closure(run)
-            out["energy_closure"] = {"error_J": c["error"], "relative": c["relative"],
+            out["energy_closure"] = {"error_J": c["error"],
+                                     "relative": c["relative"] if math.isfinite(c["relative"]) else None,
                                      "reference_total_J": c["reference_total"],
                                      "reference_time_s": c["reference_time"], "energy_scale_J": c["energy_scale"],
                                      "segments": c["segments"], "source": c["source"]}
@@ -213,8 +214,9 @@ def info(runfile, rebound, as_json):
                  f"the reference at t = {c['reference_time_s']:.6g} s (the last stage start that changed "
                  f"gravity or the contact law)")
         approx = "" if c["source"] in ("energy_reference", "first row") else f" [older run file: {c['source']}]"
+        rel = f"{c['relative']:.2e}" if c["relative"] is not None else "n/a"
         click.echo(f"               budget closure error {c['error_J']:.3g} J since {since}: "
-                   f"{c['relative']:.2e} of the {c['energy_scale_J']:.4g} J that flowed{approx}")
+                   f"{rel} of the {c['energy_scale_J']:.4g} J that flowed{approx}")
     if rebound:
         r = out.get("rebound")
         if r is None:
