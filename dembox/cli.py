@@ -376,3 +376,229 @@ def export(runfile, vtk_dir, every, times, detail, quiet):
         except OSError as exc:
             _fail(f"{vtk_dir}: cannot write ({exc})")
     click.echo(f"{len(rows)} snapshots, {len(written)} files -> {Path(vtk_dir) / (stem + '.pvd')}")
+
+
+# --------------------------------------------------------------------------- calibration and studies
+def _input_error(exc):
+    """InputError / ScenarioError -> 'error: key: expected ..., found ...', exit 2."""
+    _fail(str(exc))
+
+
+def _study_progress(quiet: bool):
+    """'label: k / n' on stderr, updated in place on a terminal (nothing when quiet or not a terminal)."""
+    if quiet or not sys.stderr.isatty():
+        return None
+
+    def show(label, k, n):
+        click.echo(f"\r\033[K  {label}: {k} / {n} simulations", err=True, nl=False)
+        if k == n:
+            click.echo("\r\033[K", err=True, nl=False)
+    return show
+
+
+@main.command("synth-impact")
+@click.argument("scenario", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", type=click.Path(dir_okay=False), required=True,
+              help="Tracks file (CSV) to write; the block file (<stem>.block.toml) and the ground truth "
+                   "(<stem>.truth.toml) are written beside it.")
+@click.option("--noise", type=click.FloatRange(min=0.0), default=3.0e-4, show_default=True,
+              help="Standard deviation of the Gaussian noise on each image coordinate (m).")
+@click.option("--point-error", type=click.FloatRange(min=0.0), default=3.0e-4, show_default=True,
+              help="Standard deviation of the offsets of the tracked points from the nominal corners (m).")
+@click.option("--seed", type=click.IntRange(min=0), default=1, show_default=True, help="Seed of the noise.")
+@click.option("--fps", type=click.FloatRange(min=1.0), default=1000.0, show_default=True,
+              help="Frames per second of both cameras.")
+@click.option("--before", type=click.FloatRange(min=0.0, min_open=True), default=0.1, show_default=True,
+              help="Filmed time before the impact (s).")
+@click.option("--after", type=click.FloatRange(min=0.0, min_open=True), default=0.1, show_default=True,
+              help="Filmed time after the impact (s), cut at the next contact.")
+@click.option("--camera-offset", type=click.FloatRange(min=0.0), default=4.0e-4, show_default=True,
+              help="Delay of camera 2's frames after camera 1's (s; rounded to 1/(20 fps)).")
+@click.option("--overwrite", is_flag=True, help="Replace existing files.")
+def synth_impact_cmd(scenario, output, noise, point_error, seed, fps, before, after, camera_offset, overwrite):
+    """Film a simulated impact of SCENARIO (one block): a tracks file with known parameters."""
+    from .calibration.block import write_block
+    from .calibration.errors import InputError
+    from .calibration.kinematics import write_kinematics
+    from .calibration.synth import synth_impact
+    from .calibration.tracks import format_tracks
+    from .scenario import ScenarioError
+    out = Path(output)
+    stem = out.with_suffix("")
+    block_path, truth_path = Path(f"{stem}.block.toml"), Path(f"{stem}.truth.toml")
+    if not overwrite:
+        for p in (out, block_path, truth_path):
+            if p.exists():
+                _fail(f"{p}: expected a new file (or --overwrite), found an existing file")
+    if out.parent and not out.parent.is_dir():
+        _fail(f"{out}: expected an existing directory for the output, found no directory {out.parent}")
+    try:
+        s = synth_impact(scenario, fps=fps, noise=noise, seed=seed, before=before, after=after,
+                         camera_offset=camera_offset, point_error=point_error)
+    except (InputError, ScenarioError) as exc:
+        _input_error(exc)
+    info = s.info
+    law = s.truth.truth
+    comment = (f"dembox synth-impact {scenario}: noise {noise:g} m, point error {point_error:g} m, seed {seed}, "
+               f"{fps:g} frames/s\ncontact law {law['pair'][0]}/{law['pair'][1]}: en2 = {law['en2']:g}, "
+               f"mu = {law['mu']:g}, kn = {law['kn']:g} N/m, kt/kn = {law['kt_kn']:g}\n"
+               "camera 1 looks along x: (horizontal, vertical) = (z, y); camera 2 along z: (x, y); metres")
+    out.write_text(format_tracks(s.rows, comment), encoding="utf-8")
+    write_block(s.block, block_path)
+    write_kinematics(s.truth, truth_path)
+    nxt = info["next_contact"]
+    click.echo(f"impact at t = {info['impact_time']:.5f} s of the scenario (contact {info['contact_start']:.5f} to "
+               f"{info['contact_end']:.5f} s; next contact: "
+               f"{'none' if nxt is None else f'{nxt:.4f} s'}); frames: camera 1 {info['frames'][1]}, "
+               f"camera 2 {info['frames'][2]}; dt = {info['dt']:.3g} s")
+    click.echo(f"-> {out} ({info['rows']} rows), {block_path}, {truth_path}")
+
+
+@main.command()
+@click.argument("tracks", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", type=click.Path(dir_okay=False), required=True,
+              help="Impact kinematics file (TOML) to write (replaced if it exists).")
+@click.option("--block", "block_file", type=click.Path(dir_okay=False), default=None,
+              help="Block file (shape and the tracked points' nominal coordinates); default: "
+                   "<tracks stem>.block.toml beside the tracks file.")
+@click.option("--gravity", type=click.FloatRange(min=0.0, min_open=True), default=9.81, show_default=True,
+              help="g (m/s2), along -y.")
+@click.option("--point-prior", type=click.FloatRange(min=0.0, min_open=True), default=2.0e-3, show_default=True,
+              help="Prior standard deviation of the tracked points around their nominal coordinates (m).")
+@click.option("--fix-points", is_flag=True, help="Keep the tracked points at their nominal coordinates.")
+@click.option("--continuous", is_flag=True,
+              help="The paper's model: one pose at t = 0 for both flights (default: the flight after the "
+                   "impact may start from a slightly different pose, the contact lasting ~1 ms).")
+@click.option("--figures", "fig_dir", type=click.Path(file_okay=False), default=None,
+              help="Also write the synchronisation (Fig. 5) and fit (Fig. 18) figures there (PNG).")
+@click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
+def identify(tracks, output, block_file, gravity, point_prior, fix_points, continuous, fig_dir, as_json):
+    """Kinematics at impact (Appendix B, E1) from the TRACKS of two orthogonal cameras."""
+    from .calibration.block import read_block
+    from .calibration.errors import InputError
+    from .calibration.identify import identify as run_identify
+    from .calibration.kinematics import write_kinematics
+    from .calibration.tracks import read_tracks
+    out = Path(output)
+    if out.parent and not out.parent.is_dir():
+        _fail(f"{out}: expected an existing directory for the output, found no directory {out.parent}")
+    if block_file is None:
+        block_file = str(Path(tracks).with_suffix("")) + ".block.toml"
+        if not Path(block_file).is_file():
+            _fail(f"--block: expected a block file (shape and tracked points; default {block_file}), "
+                  "found no such file")
+    try:
+        tr = read_tracks(tracks)
+        block = read_block(block_file)
+        res = run_identify(tr, block, gravity=(0.0, -gravity, 0.0), point_prior=point_prior,
+                           fix_points=fix_points, continuous=continuous)
+    except InputError as exc:
+        _input_error(exc)
+    write_kinematics(res.kinematics, out)
+    written = []
+    if fig_dir:
+        from .calibration.figures import identification_figures
+        written = identification_figures(res, tr, fig_dir, Path(tracks).stem)
+    k = res.kinematics
+    s = res.summary
+    if as_json:
+        from .calibration.kinematics import _plain
+        doc = _plain(k.as_doc())
+        doc["summary"] = _plain({kk: v for kk, v in s.items()})
+        doc["output"] = str(out)
+        click.echo(json.dumps(doc, indent=2))
+        return
+    u = k.uncertainty
+    click.echo(f"{tracks}: {s['observations']} coordinates ({s['frames_camera1']} frames on camera 1, "
+               f"{s['frames_camera2']} on camera 2), points {', '.join(s['points'])}")
+    for cam in (1, 2):
+        c = k.cameras[cam]
+        click.echo(f"  camera {cam}: impact at t = {c['impact_time']:.6f} s of its clock "
+                   f"(parabolas: {c['parabola_impact_time']:.6f} s) +- {u[f'impact_time_camera{cam}_s']:.2g} s")
+
+    def vec(name, unit, key):
+        val = getattr(k, name)
+        err = u.get(key)
+        e = f"  (+- {', '.join(f'{x:.2g}' for x in err)})" if err else ""
+        click.echo(f"  {name:<24} [{', '.join(f'{x:+.5f}' for x in val)}] {unit}{e}")
+    vec("position", "m", "position_m")
+    click.echo(f"  {'orientation':<24} [{', '.join(f'{x:+.5f}' for x in k.orientation)}] (quaternion, "
+               f"+- {', '.join(f'{x:.2g}' for x in u['rotation_rad'])} rad)")
+    vec("velocity_before", "m/s", "velocity_before_m_s")
+    vec("angular_velocity_before", "rad/s", "angular_velocity_before_rad_s")
+    vec("velocity_after", "m/s", "velocity_after_m_s")
+    vec("angular_velocity_after", "rad/s", "angular_velocity_after_rad_s")
+    click.echo(f"  E1 = {s['E1']:.4g} m2; residuals: rms {s['rms'] * 1e3:.3f} mm, max {s['max'] * 1e3:.3f} mm "
+               f"({'converged' if s['converged'] else 'NOT converged: ' + s['message']})")
+    for name, r in s["per_camera_point"].items():
+        click.echo(f"    {name:<14} {r['rows']:>5} frames  rms {r['rms'] * 1e3:.3f} mm  max {r['max'] * 1e3:.3f} mm")
+    click.echo("  points moved from their nominal place: "
+               + ", ".join(f"{n} {d * 1e3:.2f} mm" for n, d in s["points_moved"].items()))
+    for p in written:
+        click.echo(str(p))
+    click.echo(f"-> {out}")
+
+
+@main.command()
+@click.argument("calibration", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", type=click.Path(dir_okay=False), default=None,
+              help="NetCDF file to write (default: [output] netcdf).")
+@click.option("--figures", "fig_dir", type=click.Path(file_okay=False), default=None,
+              help="Directory for the PNG figures (default: [output] figures).")
+@click.option("--cache", "cache_dir", type=click.Path(file_okay=False), default=None,
+              help="Result cache (default: [output] cache); completed simulations are never recomputed.")
+@click.option("--workers", type=click.IntRange(min=1), default=None,
+              help="Workers of the local Dask cluster (default: one per core).")
+@click.option("--scheduler", default=None, help="Address of an existing Dask scheduler (tcp://host:port).")
+@click.option("--quiet", "-q", is_flag=True, help="No progress lines.")
+@click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
+def calibrate(calibration, output, fig_dir, cache_dir, workers, scheduler, quiet, as_json):
+    """Contact law (en2, mu, kn, kt_kn) minimising E2G over identified impacts (Section 3.3)."""
+    from .calibration.config import load_calibration
+    from .calibration.errors import InputError
+    from .calibration.optimise import calibrate as run_calibration
+    from .calibration.report import figures, table, to_dataset, write_dataset
+    from .calibration.study import Study
+    from .scenario import ScenarioError
+    if workers is not None and scheduler is not None:
+        _fail("--workers and --scheduler exclude each other")
+    try:
+        cfg = load_calibration(calibration)
+    except InputError as exc:
+        _input_error(exc)
+    out = Path(output or cfg.netcdf)
+    figs = Path(fig_dir or cfg.figures)
+    cache = Path(cache_dir or cfg.cache)
+    if out.parent and not out.parent.is_dir():
+        _fail(f"{out}: expected an existing directory for the output, found no directory {out.parent}")
+    log = None if quiet or as_json else (lambda s: click.echo(s, err=True))
+    try:
+        from .calibration.objective import case_definition, prepared
+        for im in cfg.impacts:        # every impact readable and simulable before any worker starts
+            prepared(case_definition(im.name, im.kinematics, cfg.block_material, cfg.block_density, im.target,
+                                     horizon=cfg.horizon, clearance=cfg.clearance, dt_safety=cfg.dt_safety))
+    except (InputError, ScenarioError) as exc:
+        _input_error(exc)
+    except ValueError as exc:
+        _fail(str(exc))
+    with Study(cache, workers=workers, scheduler=scheduler, progress=_study_progress(quiet or as_json)) as study:
+        if log:
+            log(f"dembox calibrate {calibration}: {len(cfg.impacts)} impacts, searching "
+                f"{', '.join(cfg.free)}; cache {cache}")
+        res = run_calibration(cfg, study, log=log)
+        computed, cached = study.computed, study.cached
+    ds = to_dataset(res, cfg)
+    write_dataset(ds, out)
+    written = figures(res, cfg, figs, out.stem)
+    if as_json:
+        from .calibration.kinematics import _plain
+        click.echo(json.dumps(_plain({"optimum": res["optimum"], "E2G_m": res["E2G"], "summary": res["summary"],
+                                      "truth": res["truth"], "simulations": res["simulations"],
+                                      "computed": computed, "cached": cached, "output": str(out),
+                                      "figures": [str(p) for p in written]}), indent=2))
+        return
+    click.echo(table(res, cfg))
+    click.echo(f"  simulations: {computed} computed, {cached} from the cache ({cache})")
+    for p in written:
+        click.echo(str(p))
+    click.echo(f"-> {out}")
