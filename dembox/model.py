@@ -20,7 +20,14 @@ Geometry = namedtuple("Geometry", [
     "nfree", "mass", "inv_mass", "inertia", "inv_inertia", "radius", "core_radius", "material",
     "vert_start", "body_vertices", "edge_start", "edges", "face_start", "face_offsets",
     "face_vertex", "body_normals", "body_closed", "face_offset", "face_edge_normal", "face_edge_offset",
-    "vertex_nbr_start", "vertex_nbr"])
+    "vertex_nbr_start", "vertex_nbr",
+    # the same body-frame data once per distinct shape (shape tables): the hot loops read these,
+    # so that a thousand bricks share one small table that stays in cache; shape_index[b] is
+    # body b's row, shape_* CSR as above with shape-table indices (shape_face_poly: the polygon
+    # edges of each face, indexing shape_face_edge_*)
+    "shape_index", "shape_vert_start", "shape_vertices", "shape_edge_start", "shape_edges",
+    "shape_face_start", "shape_face_poly", "shape_normals", "shape_face_offset",
+    "shape_face_edge_normal", "shape_face_edge_offset"])
 Law = namedtuple("Law", ["kn", "en2", "kt", "mu"])
 State = namedtuple("State", [
     "pos", "quat", "vel", "angvel", "angvel_half", "angmom", "acc", "angacc", "force", "torque",
@@ -169,6 +176,25 @@ def assemble_features(body_shapes) -> dict:
     }
 
 
+def assemble_shape_tables(body_shapes) -> dict:
+    """Shape tables of the Geometry: the features of each distinct shape once (in order
+    of first use), and each body's row in them."""
+    rows: dict = {}
+    distinct = []
+    index = np.empty(len(body_shapes), np.int64)
+    for b, s in enumerate(body_shapes):
+        if id(s) not in rows:
+            rows[id(s)] = len(distinct)
+            distinct.append(s)
+        index[b] = rows[id(s)]
+    t = assemble_features(distinct)
+    return {"shape_index": index, "shape_vert_start": t["vert_start"], "shape_vertices": t["body_vertices"],
+            "shape_edge_start": t["edge_start"], "shape_edges": t["edges"], "shape_face_start": t["face_start"],
+            "shape_face_poly": t["face_offsets"], "shape_normals": t["body_normals"],
+            "shape_face_offset": t["face_offset"], "shape_face_edge_normal": t["face_edge_normal"],
+            "shape_face_edge_offset": t["face_edge_offset"]}
+
+
 def build_law(interactions, mat_index: dict) -> Law:
     """Material x material tables of kn, en2, kt = kt_kn * kn and mu (zeros where no pair is given)."""
     nmat = len(mat_index)
@@ -254,6 +280,7 @@ def build_model(scenario, *, allow_unstable_dt: bool | None = None) -> Model:
         inv_inertia = np.where(np.isfinite(inertia), 1.0 / inertia, 0.0)
 
     feats = assemble_features(body_shapes)
+    feats.update(assemble_shape_tables(body_shapes))
     core_radius = np.array([float(np.max(np.linalg.norm(np.asarray(s.vertices, float).reshape(-1, 3),
                                                          axis=1))) if s.nv else 0.0
                             for s in body_shapes])

@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from dembox.engine import loop, neighbors
-from dembox.engine.detection import FEATURE_EDGE, FEATURE_FACE, FEATURE_VERTEX, SIDE_EDGE_EDGE
+from dembox.engine.detection import (FEATURE_EDGE, FEATURE_FACE, FEATURE_VERTEX, SIDE_EDGE_EDGE,
+                                     SIDE_VERTEX_OF_I)
 from dembox.engine.simulation import Simulation
 from dembox.model import build_model
 
@@ -150,9 +151,17 @@ def _built_groups(sim, pair_i, pair_j, workspace=None):
     (g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type,
      f_index) = neighbors.build_groups(sim.model.geometry, st.pos, st.rot, st.world_vertices, sim.skin,
                                        pair_i, pair_j, workspace)
+    geo = sim.model.geometry
+    start = {FEATURE_FACE: (geo.face_start, geo.shape_face_start), FEATURE_EDGE: (geo.edge_start, geo.shape_edge_start),
+             FEATURE_VERTEX: (geo.vert_start, geo.shape_vert_start)}
     groups = {}
     for g in range(len(g_i)):
-        feats = [(int(f_type[k]), int(f_index[k])) for k in range(g_fs[g], g_fe[g])]
+        other = g_j[g] if g_side[g] == SIDE_VERTEX_OF_I else g_i[g]
+
+        def global_index(t, k):       # the builder lists rows of the shape tables
+            body_start, shape_start = start[t]
+            return int(f_index[k] - shape_start[geo.shape_index[other]] + body_start[other])
+        feats = [(int(f_type[k]), global_index(int(f_type[k]), k)) for k in range(g_fs[g], g_fe[g])]
         assert (g_side[g] == SIDE_EDGE_EDGE) == (len(feats) == 0)
         groups.setdefault((int(g_i[g]), int(g_j[g])), {})[int(g_key[g])] = feats
     order = list(zip(g_i.tolist(), g_j.tolist(), g_key.tolist()))

@@ -168,6 +168,9 @@ def _vertex_distance(px, py, pz, v, wv):
 def closest_listed_feature_body(px, py, pz, b, feat_type, feat_index, start, stop, geo):
     """Closest of the listed candidate features of body b to the point p, in b's own frame.
 
+    The candidates are indices into the shape tables (geo.shape_*), so that all
+    bodies of one shape read the same few hundred bytes.
+
     The lists hold every feature that can come within reach before the next
     rebuild, so the closest feature within reach is always among them.
 
@@ -177,8 +180,8 @@ def closest_listed_feature_body(px, py, pz, b, feat_type, feat_index, start, sto
     vertex.  Only the winner's closest point and normal are then computed.
     (Written as a single loop with little state on purpose: the three-loop
     version compiled to code about seven times slower.)"""
-    bv = geo.body_vertices
-    bn = geo.body_normals
+    bv = geo.shape_vertices
+    bn = geo.shape_normals
     best_face = math.inf
     face = -1
     best_other2 = math.inf
@@ -188,19 +191,19 @@ def closest_listed_feature_body(px, py, pz, b, feat_type, feat_index, start, sto
         t = feat_type[k]
         i = feat_index[k]
         if t == FEATURE_FACE:
-            d = px * bn[i, 0] + py * bn[i, 1] + pz * bn[i, 2] - geo.face_offset[i]
+            d = px * bn[i, 0] + py * bn[i, 1] + pz * bn[i, 2] - geo.shape_face_offset[i]
             if d >= 0.0 and d < best_face:
                 inside = True
-                for e in range(geo.face_offsets[i], geo.face_offsets[i + 1]):
-                    if (px * geo.face_edge_normal[e, 0] + py * geo.face_edge_normal[e, 1]
-                            + pz * geo.face_edge_normal[e, 2]) < geo.face_edge_offset[e]:
+                for e in range(geo.shape_face_poly[i], geo.shape_face_poly[i + 1]):
+                    if (px * geo.shape_face_edge_normal[e, 0] + py * geo.shape_face_edge_normal[e, 1]
+                            + pz * geo.shape_face_edge_normal[e, 2]) < geo.shape_face_edge_offset[e]:
                         inside = False
                 if inside:
                     best_face = d
                     face = i
         elif t == FEATURE_EDGE:
-            a = geo.edges[i, 0]
-            q = geo.edges[i, 1]
+            a = geo.shape_edges[i, 0]
+            q = geo.shape_edges[i, 1]
             ax, ay, az = bv[a, 0], bv[a, 1], bv[a, 2]
             ex, ey, ez = bv[q, 0] - ax, bv[q, 1] - ay, bv[q, 2] - az
             s = ((px - ax) * ex + (py - ay) * ey + (pz - az) * ez) / (ex * ex + ey * ey + ez * ez)
@@ -239,8 +242,8 @@ def closest_listed_feature_body(px, py, pz, b, feat_type, feat_index, start, sto
         feat = other
         dist = best_other
         if other_type == FEATURE_EDGE:
-            a = geo.edges[other, 0]
-            q = geo.edges[other, 1]
+            a = geo.shape_edges[other, 0]
+            q = geo.shape_edges[other, 1]
             ax, ay, az = bv[a, 0], bv[a, 1], bv[a, 2]
             ex, ey, ez = bv[q, 0] - ax, bv[q, 1] - ay, bv[q, 2] - az
             s = ((px - ax) * ex + (py - ay) * ey + (pz - az) * ez) / (ex * ex + ey * ey + ez * ez)

@@ -64,12 +64,15 @@ def advanced_quat(q, w, wd, dt):
 def _body_geometry(geo, st, b):
     quat_to_matrix_into(st.quat[b], st.rot[b])
     R = st.rot[b]
+    s = geo.shape_index[b]
+    sv = geo.shape_vert_start[s] - geo.vert_start[b]      # body vertex v is shape vertex sv + v
+    sf = geo.shape_face_start[s] - geo.face_start[b]
     for v in range(geo.vert_start[b], geo.vert_start[b + 1]):
-        x, y, z = geo.body_vertices[v, 0], geo.body_vertices[v, 1], geo.body_vertices[v, 2]
+        x, y, z = geo.shape_vertices[sv + v, 0], geo.shape_vertices[sv + v, 1], geo.shape_vertices[sv + v, 2]
         for k in range(3):
             st.world_vertices[v, k] = st.pos[b, k] + R[k, 0] * x + R[k, 1] * y + R[k, 2] * z
     for f in range(geo.face_start[b], geo.face_start[b + 1]):
-        x, y, z = geo.body_normals[f, 0], geo.body_normals[f, 1], geo.body_normals[f, 2]
+        x, y, z = geo.shape_normals[sf + f, 0], geo.shape_normals[sf + f, 1], geo.shape_normals[sf + f, 2]
         for k in range(3):
             st.world_normals[f, k] = R[k, 0] * x + R[k, 1] * y + R[k, 2] * z
 
@@ -257,8 +260,9 @@ def vertex_group_contact(c, feats, g, geo, wv, wn, pos, rot):
     nz = r20 * nbx + r21 * nby + r22 * nbz
     if ftype == FEATURE_VERTEX:
         # vertex-vertex is counted once (from the vertex of i), and only between
-        # vertices that are each other's closest feature
-        if side != SIDE_VERTEX_OF_I or not _in_vertex_region(v, wv[feat, 0], wv[feat, 1], wv[feat, 2],
+        # vertices that are each other's closest feature (feat: a shape-table vertex)
+        w = feat - geo.shape_vert_start[geo.shape_index[other]] + geo.vert_start[other]
+        if side != SIDE_VERTEX_OF_I or not _in_vertex_region(v, wv[w, 0], wv[w, 1], wv[w, 2],
                                                              geo, wv):
             return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     kind = vertex_kind(ftype)

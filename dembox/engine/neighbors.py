@@ -169,11 +169,12 @@ def body_pairs(geo, pos, wv, wn, skin, active):
 @njit(cache=True, _nrt=False, inline='always')
 def _core_box(b, geo):
     """Body-frame bounding box of body b's core: (lo x, y, z, hi x, y, z)."""
-    bv = geo.body_vertices
-    v0 = geo.vert_start[b]
+    bv = geo.shape_vertices
+    s = geo.shape_index[b]
+    v0 = geo.shape_vert_start[s]
     lx, ly, lz = bv[v0, 0], bv[v0, 1], bv[v0, 2]
     hx, hy, hz = lx, ly, lz
-    for v in range(v0 + 1, geo.vert_start[b + 1]):
+    for v in range(v0 + 1, geo.shape_vert_start[s + 1]):
         lx = min(lx, bv[v, 0])
         ly = min(ly, bv[v, 1])
         lz = min(lz, bv[v, 2])
@@ -220,8 +221,9 @@ def _vertex_groups(src, dst, k_offset, side, i, j, geo, local, slot, reach, writ
     src's vertex k there): a vertex farther than reach from dst's core box is
     skipped at once; for the others the faces
     (plane distance and distance outside the polygon), edges and vertices of
-    dst within reach are listed."""
-    bv = geo.body_vertices
+    dst within reach are listed, as indices into the shape tables."""
+    bv = geo.shape_vertices
+    sd = geo.shape_index[dst]
     lx, ly, lz, hx, hy, hz = _core_box(dst, geo)
     reach2 = reach * reach
     for k in range(geo.vert_start[src + 1] - geo.vert_start[src]):
@@ -230,23 +232,24 @@ def _vertex_groups(src, dst, k_offset, side, i, j, geo, local, slot, reach, writ
         if _box_gap2(px, py, pz, lx, ly, lz, hx, hy, hz) >= reach2:
             continue
         f0 = f
-        for face in range(geo.face_start[dst], geo.face_start[dst + 1]):
-            margin = abs(px * geo.body_normals[face, 0] + py * geo.body_normals[face, 1]
-                         + pz * geo.body_normals[face, 2] - geo.face_offset[face])
+        for face in range(geo.shape_face_start[sd], geo.shape_face_start[sd + 1]):
+            margin = abs(px * geo.shape_normals[face, 0] + py * geo.shape_normals[face, 1]
+                         + pz * geo.shape_normals[face, 2] - geo.shape_face_offset[face])
             if margin >= reach:
                 continue
-            for e in range(geo.face_offsets[face], geo.face_offsets[face + 1]):
-                out = geo.face_edge_offset[e] - (px * geo.face_edge_normal[e, 0] + py * geo.face_edge_normal[e, 1]
-                                                 + pz * geo.face_edge_normal[e, 2])
+            for e in range(geo.shape_face_poly[face], geo.shape_face_poly[face + 1]):
+                out = geo.shape_face_edge_offset[e] - (px * geo.shape_face_edge_normal[e, 0]
+                                                       + py * geo.shape_face_edge_normal[e, 1]
+                                                       + pz * geo.shape_face_edge_normal[e, 2])
                 margin = max(margin, out)
             if margin < reach:
                 if write and f < f_cap:
                     f_type[f] = FEATURE_FACE
                     f_index[f] = face
                 f += 1
-        for e in range(geo.edge_start[dst], geo.edge_start[dst + 1]):
-            a = geo.edges[e, 0]
-            c = geo.edges[e, 1]
+        for e in range(geo.shape_edge_start[sd], geo.shape_edge_start[sd + 1]):
+            a = geo.shape_edges[e, 0]
+            c = geo.shape_edges[e, 1]
             t = closest_on_segment(px, py, pz, bv[a, 0], bv[a, 1], bv[a, 2], bv[c, 0], bv[c, 1], bv[c, 2])
             qx = bv[a, 0] + t * (bv[c, 0] - bv[a, 0]) - px
             qy = bv[a, 1] + t * (bv[c, 1] - bv[a, 1]) - py
@@ -256,7 +259,7 @@ def _vertex_groups(src, dst, k_offset, side, i, j, geo, local, slot, reach, writ
                     f_type[f] = FEATURE_EDGE
                     f_index[f] = e
                 f += 1
-        for w in range(geo.vert_start[dst], geo.vert_start[dst + 1]):
+        for w in range(geo.shape_vert_start[sd], geo.shape_vert_start[sd + 1]):
             qx, qy, qz = bv[w, 0] - px, bv[w, 1] - py, bv[w, 2] - pz
             if qx * qx + qy * qy + qz * qz < reach2:
                 if write and f < f_cap:
@@ -314,7 +317,8 @@ def pair_groups(i, j, geo, pos, rot, wv, skin, local, write, g_cap, f_cap, g, f,
     # and of the edge of i's bounding box.
     ilx, ily, ilz, ihx, ihy, ihz = _core_box(i, geo)
     jlx, jly, jlz, jhx, jhy, jhz = _core_box(j, geo)
-    bv = geo.body_vertices
+    bv = geo.shape_vertices
+    sj0 = geo.shape_vert_start[geo.shape_index[j]] - vj0     # body j's vertex v is shape vertex sj0 + v
     ej0 = geo.edge_start[j]
     use_mask = nej <= 64
     mask = 0
@@ -347,8 +351,8 @@ def pair_groups(i, j, geo, pos, rot, wv, skin, local, write, g_cap, f_cap, g, f,
                                 local[1, w, 0], local[1, w, 1], local[1, w, 2],
                                 ilx, ily, ilz, ihx, ihy, ihz, reach):
                     continue
-            b0 = geo.edges[eb, 0]
-            b1 = geo.edges[eb, 1]
+            b0 = geo.edges[eb, 0] + sj0
+            b1 = geo.edges[eb, 1] + sj0
             b0x, b0y, b0z = bv[b0, 0], bv[b0, 1], bv[b0, 2]
             b1x, b1y, b1z = bv[b1, 0], bv[b1, 1], bv[b1, 2]
             if _boxes_apart(ax, ay, az, cx, cy, cz, min(b0x, b1x), min(b0y, b1y), min(b0z, b1z),

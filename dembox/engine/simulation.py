@@ -16,6 +16,30 @@ _INT_FIELDS = {"body_i", "body_j", "key", "side", "vertex", "other", "feat_start
 _VEC_FIELDS = {"ft", "point", "normal", "force"}
 
 
+# how checkpoints number the candidate features: per body (files written before the shape
+# tables) or as rows of the shape tables (now)
+FEATURE_INDEX_BODY = 0
+FEATURE_INDEX_SHAPE = 1
+
+
+def body_to_shape_features(geo, c, ftype, findex):
+    """Candidate features numbered per body (global face / edge / vertex indices) turned
+    into rows of the shape tables, for checkpoints written before the shape tables."""
+    from .detection import FEATURE_EDGE, FEATURE_FACE, FEATURE_VERTEX, SIDE_VERTEX_OF_I
+    out = findex.copy()
+    for g in range(c.body_i.shape[0]):
+        other = c.body_j[g] if c.side[g] == SIDE_VERTEX_OF_I else c.body_i[g]
+        s = geo.shape_index[other]
+        for k in range(c.feat_start[g], c.feat_stop[g]):
+            if ftype[k] == FEATURE_FACE:
+                out[k] = findex[k] - geo.face_start[other] + geo.shape_face_start[s]
+            elif ftype[k] == FEATURE_EDGE:
+                out[k] = findex[k] - geo.edge_start[other] + geo.shape_edge_start[s]
+            elif ftype[k] == FEATURE_VERTEX:
+                out[k] = findex[k] - geo.vert_start[other] + geo.shape_vert_start[s]
+    return out
+
+
 class EngineError(RuntimeError):
     """The run cannot go on (non-finite values, energy growth)."""
 
@@ -257,6 +281,7 @@ class Simulation:
             out["contact_" + name] = getattr(self.contacts_, name).copy()
         out["feature_type"] = self.features.ftype.copy()
         out["feature_index"] = self.features.findex.copy()
+        out["feature_index_space"] = FEATURE_INDEX_SHAPE
         out["ref_pos"] = self.ref_pos.copy()
         out["ref_quat"] = self.ref_quat.copy()
         out["counts"] = self.counts.copy()
@@ -273,8 +298,11 @@ class Simulation:
         for name in STATE_FIELDS:
             getattr(st, name)[...] = ckpt[name]
         self.contacts_ = Contacts(**{name: np.array(ckpt["contact_" + name]) for name in CONTACT_FIELDS})
-        self.features = Features(ftype=np.array(ckpt["feature_type"], np.int64),
-                                 findex=np.array(ckpt["feature_index"], np.int64))
+        findex = np.array(ckpt["feature_index"], np.int64)
+        ftype = np.array(ckpt["feature_type"], np.int64)
+        if int(ckpt.get("feature_index_space", FEATURE_INDEX_BODY)) == FEATURE_INDEX_BODY:
+            findex = body_to_shape_features(self.model.geometry, self.contacts_, ftype, findex)
+        self.features = Features(ftype=ftype, findex=findex)
         self.body_start, self.body_groups = neighbors.body_group_lists(
             self.model.nbody, self.contacts_.body_i, self.contacts_.body_j)
         self.ref_pos[...] = ckpt["ref_pos"]
