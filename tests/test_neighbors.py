@@ -265,3 +265,27 @@ def test_the_skin_changes_the_cost_not_the_result():
     assert r1 > r2 > 1                    # the small skin rebuilt more often
     assert n1 == n2 > 5
     assert np.array_equal(p1, p2) and np.array_equal(v1, v2) and np.array_equal(q1, q2)
+
+
+def test_checkpoints_numbering_features_per_body_are_converted():
+    """Checkpoints written before the shape tables number candidate features per body;
+    restoring one gives the same lists as a current checkpoint."""
+    sim = _heap(np.random.default_rng(5), 18, 0.0, lattice=True)
+    sim.initialise()
+    sim.advance(20000)
+    ck = sim.checkpoint()
+    geo, c = sim.model.geometry, sim.contacts_
+    old = dict(ck)
+    del old["feature_index_space"]
+    findex = ck["feature_index"].copy()
+    starts = {FEATURE_FACE: (geo.face_start, geo.shape_face_start), FEATURE_EDGE: (geo.edge_start, geo.shape_edge_start),
+              FEATURE_VERTEX: (geo.vert_start, geo.shape_vert_start)}
+    for g in range(len(c.body_i)):
+        other = c.body_j[g] if c.side[g] == SIDE_VERTEX_OF_I else c.body_i[g]
+        for k in range(c.feat_start[g], c.feat_stop[g]):
+            body_start, shape_start = starts[int(ck["feature_type"][k])]
+            findex[k] += body_start[other] - shape_start[geo.shape_index[other]]
+    old["feature_index"] = findex
+    assert len(findex) > 50 and not np.array_equal(findex, ck["feature_index"])
+    sim.restore(old)
+    assert np.array_equal(sim.features.findex, ck["feature_index"])
