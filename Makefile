@@ -3,7 +3,8 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test install clean clean-packings paper-random paper-ordered paper-bevel small-random small-ordered small-bevel
+.PHONY: demo test install clean clean-packings paper-random paper-ordered paper-bevel small-random small-ordered small-bevel \
+	paper-calibration calibration-support sweep-small-seeds
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -64,11 +65,42 @@ small-bevel: $(STAMP)
 	$(call RUN_RESUMABLE,scenarios/small_ordered_bevel.toml,small_ordered_bevel.h5)
 	$(call ANALYSE,small_ordered_bevel.h5,small_ordered_bevel,small_*,small)
 
+# Calibration (docs/calibration.md): synthetic films of the six launches of scenarios/calibration/
+# (Table 1 laws, noise 0.3 mm), identified, then calibrated per contact type; the recovered table
+# beside the true one. Everything in calibration/; completed simulations are cached there.
+CAL := calibration
+SUPPORT_LAUNCHES := support_1 support_2 support_3 support_4
+BRICK_LAUNCHES := brick_1 brick_2
+define FILM_AND_IDENTIFY
+	$(BIN)/dembox synth-impact scenarios/calibration/$(1).toml -o $(CAL)/$(1).csv --seed $(2) --overwrite
+	$(BIN)/dembox identify $(CAL)/$(1).csv -o $(CAL)/$(1).impact.toml --figures $(CAL)/figures
+endef
+
+calibration-support: $(STAMP)
+	@mkdir -p $(CAL)
+	$(call FILM_AND_IDENTIFY,support_1,11)
+	$(call FILM_AND_IDENTIFY,support_2,12)
+	$(call FILM_AND_IDENTIFY,support_3,13)
+	$(call FILM_AND_IDENTIFY,support_4,14)
+	$(BIN)/dembox calibrate scenarios/calibration/brick_support.calibration.toml
+	$(BIN)/python scripts/calibration_table.py $(CAL)/brick_support.nc
+
+paper-calibration: calibration-support
+	$(call FILM_AND_IDENTIFY,brick_1,21)
+	$(call FILM_AND_IDENTIFY,brick_2,22)
+	$(BIN)/dembox calibrate scenarios/calibration/brick_brick.calibration.toml
+	$(BIN)/python scripts/calibration_table.py $(CAL)/brick_support.nc $(CAL)/brick_brick.nc
+
+# A seed ensemble of the small random pour (docs/calibration.md, dembox sweep): long.
+sweep-small-seeds: $(STAMP)
+	@mkdir -p $(CAL)
+	$(BIN)/dembox sweep scenarios/sweeps/small_random_seeds.toml
+
 test: $(STAMP)
 	$(BIN)/python -m pytest -q tests
 
 clean:
-	rm -rf $(VENV) *.h5 .pytest_cache analysis
+	rm -rf $(VENV) *.h5 .pytest_cache analysis calibration sweeps
 
 # saved packings (stage save_state files) of the scenarios above
 clean-packings:

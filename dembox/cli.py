@@ -602,3 +602,68 @@ def calibrate(calibration, output, fig_dir, cache_dir, workers, scheduler, quiet
     for p in written:
         click.echo(str(p))
     click.echo(f"-> {out}")
+
+
+@main.command()
+@click.argument("sweep_file", metavar="SWEEP", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", type=click.Path(dir_okay=False), default=None,
+              help="NetCDF file to write (default: [output] netcdf).")
+@click.option("--runs", "runs_dir", type=click.Path(file_okay=False), default=None,
+              help="Directory of the run files (default: [output] runs); complete runs are never run again.")
+@click.option("--cache", "cache_dir", type=click.Path(file_okay=False), default=None,
+              help="Result cache (default: <runs>/cache).")
+@click.option("--workers", type=click.IntRange(min=1), default=None,
+              help="Workers of the local Dask cluster (default: cores / threads).")
+@click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Numba threads of each worker's runs (local cluster).")
+@click.option("--scheduler", default=None, help="Address of an existing Dask scheduler (tcp://host:port).")
+@click.option("--dry-run", is_flag=True, help="List the runs (and which are done) without running anything.")
+@click.option("--quiet", "-q", is_flag=True, help="No progress lines.")
+def sweep(sweep_file, output, runs_dir, cache_dir, workers, threads, scheduler, dry_run, quiet):
+    """Parameter grids and seed ensembles of a scenario: every run's deposit metrics in one NetCDF."""
+    from .calibration.errors import InputError
+    from .calibration.report import write_dataset
+    from .calibration.study import Study
+    from .calibration.sweep import collect, load_sweep, run_documents, sweep_task, table
+    if workers is not None and scheduler is not None:
+        _fail("--workers and --scheduler exclude each other")
+    try:
+        cfg = load_sweep(sweep_file)
+    except InputError as exc:
+        _input_error(exc)
+    out = Path(output or cfg.netcdf)
+    runs = Path(runs_dir or cfg.runs)
+    cache = Path(cache_dir or cfg.cache or (runs / "cache"))
+    if out.parent and not out.parent.is_dir():
+        _fail(f"{out}: expected an existing directory for the output, found no directory {out.parent}")
+    combos = run_documents(cfg, runs)
+    if dry_run:
+        from .store import StoreError, read_run
+        for idx, vals, _, path in combos:
+            state = "missing"
+            if Path(path).exists():
+                try:
+                    with read_run(path) as r:
+                        state = r.status
+                except (StoreError, OSError):
+                    state = "unreadable"
+            click.echo(f"{path}: {state}: " + ", ".join(f"{k} = {v}" for k, v in vals.items()))
+        return
+    payloads = [{"scenario": text, "run": path, "source": str(cfg.scenario_path)} for _, _, text, path in combos]
+    if not quiet:
+        click.echo(f"dembox sweep {sweep_file}: {len(combos)} runs ("
+                   + " x ".join(f"{d.name} {len(d.values)}" for d in cfg.dims) + f") -> {runs}", err=True)
+    runs.mkdir(parents=True, exist_ok=True)
+    if workers is None and scheduler is None:
+        import os
+        workers = max(1, (os.cpu_count() or 1) // threads)
+    with Study(cache, workers=workers, scheduler=scheduler, threads_per_worker=1,
+               worker_env={"NUMBA_NUM_THREADS": str(threads)},
+               progress=_study_progress(quiet)) as study:
+        results = study.map(sweep_task, payloads, label="runs")
+        computed, cached = study.computed, study.cached
+    ds = collect(cfg, combos, results)
+    write_dataset(ds, out)
+    click.echo(table(ds))
+    click.echo(f"  runs: {computed} computed, {cached} from the cache ({cache})")
+    click.echo(f"-> {out}")

@@ -139,14 +139,19 @@ def _ccd(d, h):
 
 
 def _band(values, profile, level):
-    """Interval of values where profile <= level (the connected part around the minimum)."""
+    """Interval of values where profile <= level (the connected part around the minimum). When
+    only the minimum's grid point qualifies, the band is narrower than the grid: its neighbours
+    bound it. Returns (low, high, at the low end of the range, at the high end, resolved)."""
     i = int(np.argmin(profile))
     a = b = i
     while a > 0 and profile[a - 1] <= level:
         a -= 1
     while b < len(profile) - 1 and profile[b + 1] <= level:
         b += 1
-    return float(values[a]), float(values[b]), a == 0, b == len(profile) - 1
+    resolved = b > a
+    if not resolved:
+        a, b = max(0, i - 1), min(len(profile) - 1, i + 1)
+    return float(values[a]), float(values[b]), a == 0, b == len(profile) - 1, resolved
 
 
 def calibrate(cfg: CalibrationConfig, study, log=None) -> dict:
@@ -297,11 +302,16 @@ def calibrate(cfg: CalibrationConfig, study, log=None) -> dict:
             if p in (pa, pb):
                 prof = mp["E2G"].min(axis=0) if p == pa else mp["E2G"].min(axis=1)
                 vals = mp["a"] if p == pa else mp["b"]
-                level = (1.0 + cfg.band) * min(float(np.min(mp["E2G"])), f_best)
-                blo, bhi, at_lo, at_hi = _band(vals, prof, level)
+                level = (1.0 + cfg.band) * float(np.min(prof))
+                blo, bhi, at_lo, at_hi, resolved = _band(vals, prof, level)
                 frac = (r.to_unit(bhi) - r.to_unit(blo))
-                band_map = {"low": blo, "high": bhi, "fraction": frac, "at_low_end": at_lo, "at_high_end": at_hi}
-        weak = (not rise >= WEAK_RISE) or (band_map is not None and band_map["fraction"] >= WEAK_BAND_FRACTION)
+                band_map = {"low": blo, "high": bhi, "fraction": frac, "at_low_end": at_lo, "at_high_end": at_hi,
+                            "resolved": resolved}
+        weak = (not rise >= WEAK_RISE) or (band_map is not None and band_map["resolved"]
+                                           and band_map["fraction"] >= WEAK_BAND_FRACTION)
+        if weak and band_map is not None:
+            # the spread over the impacts is bounded by the local design: say what the map says
+            unc_low, unc_high = min(unc_low, band_map["low"]), max(unc_high, band_map["high"])
         summary[p] = {"optimum": val, "uncertainty_low": unc_low, "uncertainty_high": unc_high, **spread,
                       "per_impact": phys.tolist(), "band_local": band_local, "band_map": band_map,
                       "rise_10pct": rise, "weak": bool(weak), "log": r.log}

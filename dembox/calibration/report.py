@@ -179,7 +179,7 @@ def table(res: dict, cfg) -> str:
     lines = [f"{cfg.title or cfg.source}: {len(res['impacts'])} impacts, E2G = {res['E2G']:.4g} m at the optimum, "
              f"{res['simulations']} simulations, {res['wall']:.1f} s",
              "",
-             f"  {'parameter':<10}{'optimum':>11}  {'+- (s.e. over impacts)':<26}{'5% band (maps)':<24}"
+             f"  {'parameter':<10}{'optimum':>11}  {'+- (s.e. over impacts)':<26}{f'{cfg.band:.0%} band (maps)':<25}"
              f"{'rise/10%':>9}  {'true':>10}  verdict"]
     for p in PARAMS:
         s = res["summary"][p]
@@ -193,20 +193,22 @@ def table(res: dict, cfg) -> str:
             se = s.get("se", math.nan)
             unc = f"+- {se:.3f}" if math.isfinite(se) else "n/a (one impact)"
         bm = s["band_map"]
-        band = f"[{_num(p, bm['low'])}, {_num(p, bm['high'])}]" if bm else \
-            f"[{_num(p, s['band_local'][0])}, {_num(p, s['band_local'][1])}]"
+        if bm:
+            band = f"{'' if bm['resolved'] else '<'}[{_num(p, bm['low'])}, {_num(p, bm['high'])}]"
+        else:
+            band = f"[{_num(p, s['band_local'][0])}, {_num(p, s['band_local'][1])}] (local)"
         verdict = "WEAKLY CONSTRAINED" if s["weak"] else "constrained"
         true = _num(p, t.get(p)) if p in t else ""
-        lines.append(f"  {p:<10}{_num(p, s['optimum']):>11}  {unc:<26}{band:<24}{s['rise_10pct']:>9.3f}  "
+        lines.append(f"  {p:<10}{_num(p, s['optimum']):>11}  {unc:<26}{band:<25}{s['rise_10pct']:>9.3f}  "
                      f"{true:>10}  {verdict}")
     lines.append("")
     lines.append("  per impact: " + "; ".join(
         f"{name}: E2 = {e:.4g} m" for name, e in zip(res["impacts"], res["E2_per_impact"])))
     weak = [p for p in PARAMS if not res["summary"][p].get("fixed") and res["summary"][p]["weak"]]
-    if weak:
-        lines.append(f"  weakly constrained: {', '.join(weak)}: E2G changes little across "
-                     + ", ".join(f"{p} in [{_num(p, (res['summary'][p]['band_map'] or {'low': res['summary'][p]['band_local'][0]})['low'])}, "
-                                 f"{_num(p, (res['summary'][p]['band_map'] or {'high': res['summary'][p]['band_local'][1]})['high'])}]"
-                                 for p in weak)
-                     + f" (within {cfg.band:.0%} of its minimum): the impacts do not pin it down")
+    for p in weak:
+        s = res["summary"][p]
+        lines.append(f"  {p} is WEAKLY CONSTRAINED by these impacts: E2G rises by {100 * s['rise_10pct']:.1f} % for a "
+                     f"10 % change of {p}; values in [{_num(p, s['uncertainty_low'])}, {_num(p, s['uncertainty_high'])}] "
+                     "fit about as well")
+    lines.append(f"  ('<[a, b]': the {cfg.band:.0%} band is narrower than the map's grid step)")
     return "\n".join(lines)

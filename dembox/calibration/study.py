@@ -91,7 +91,8 @@ class Study:
     """A Dask client (local cluster or existing scheduler) and a result cache; see the module docstring."""
 
     def __init__(self, cache_dir, *, workers: int | None = None, scheduler: str | None = None,
-                 threads_per_worker: int = 1, retries: int = 2, progress=None, worker_env: dict | None = None):
+                 threads_per_worker: int = 1, retries: int = 2, progress=None, worker_env: dict | None = None,
+                 client=None):
         self.cache_dir = str(cache_dir)
         Path(self.cache_dir).mkdir(parents=True, exist_ok=True)
         self.workers = workers
@@ -100,7 +101,8 @@ class Study:
         self.retries = retries
         self.progress = progress
         self.worker_env = dict(worker_env or {})
-        self.client = None
+        self.client = client           # an existing distributed.Client (kept open by close())
+        self.own_client = client is None
         self.cluster = None
         self.computed = 0          # tasks run on workers by this study
         self.cached = 0            # tasks answered from the cache
@@ -118,20 +120,20 @@ class Study:
                    "NUMBA_NUM_THREADS": str(self.threads_per_worker)}
             env.update(self.worker_env)
             self.cluster = LocalCluster(n_workers=n, threads_per_worker=self.threads_per_worker, processes=True,
-                                        dashboard_address=None, silence_logs=logging.ERROR, env=env)
+                                        dashboard_address=":0", silence_logs=logging.ERROR, env=env)
             self.client = Client(self.cluster)
         return self
 
     def close(self):
-        if self.client is not None:
+        if self.client is not None and self.own_client:
             self.client.close()
-            self.client = None
+        self.client = None
         if self.cluster is not None:
             self.cluster.close()
             self.cluster = None
 
     def __enter__(self):
-        return self.start()
+        return self                 # the cluster starts at the first task that is not in the cache
 
     def __exit__(self, *exc):
         self.close()
@@ -182,3 +184,21 @@ class Study:
                     last = now
                     self.progress(label, done, total)
         return results
+
+
+def probe_task(payload: dict) -> dict:
+    """A task for checking a cluster and its fault handling: returns x^2 and the worker's pid.
+
+    ``fail_once``: a file path; the first attempt creates it and raises (an exception: retried).
+    ``die_once``: a file path; the first attempt creates it and kills its worker process (the
+    scheduler gives the task to another worker)."""
+    for key, die in (("fail_once", False), ("die_once", True)):
+        marker = payload.get(key)
+        if marker and not os.path.exists(marker):
+            Path(marker).write_text(str(os.getpid()))
+            if die:
+                os._exit(1)
+            raise RuntimeError(f"probe_task: planned failure ({marker})")
+    if payload.get("sleep"):
+        time.sleep(float(payload["sleep"]))
+    return {"value": float(payload["x"]) ** 2, "pid": os.getpid()}

@@ -90,6 +90,7 @@ def synth_impact(scenario_path, *, fps: float = 1000.0, noise: float = 3.0e-4, s
     first_point = None
     first_support = 0
     touched_points: dict = {}
+    dissipated: dict = {}
     t_first = t_end_first = t_second = None
 
     def record():
@@ -123,6 +124,9 @@ def synth_impact(scenario_path, *, fps: float = 1000.0, noise: float = 3.0e-4, s
             first_support = int(c["body_j"][deepest]) - model.nfree
         elif not touching[k] and t_first is not None and t_end_first is None:
             t_end_first = times[k]
+            e = sim.energies()
+            dissipated = {"friction": e["dissipated_friction_body_support"] + e["dissipated_friction_body_body"],
+                          "normal": e["dissipated_normal_body_support"] + e["dissipated_normal_body_body"]}
         elif touching[k] and t_end_first is not None:
             t_second = times[k]
             break
@@ -214,8 +218,9 @@ def synth_impact(scenario_path, *, fps: float = 1000.0, noise: float = 3.0e-4, s
         title=f"ground truth of {sc.title or src}", source=src, cameras=cam_times,
         truth=dict(truth_law, density=density, scenario=src, noise=noise, point_error=point_error, seed=seed,
                    contact_start=t_first - t_imp, contact_end=t_end_first - t_imp,
-                   next_contact=(t_second - t_imp) if t_second is not None else "none"))
+                   next_contact=(t_second - t_imp) if t_second is not None else "none",
+                   dissipated_friction=dissipated["friction"], dissipated_normal=dissipated["normal"]))
     info = {"impact_time": t_imp, "contact_start": t_first, "contact_end": t_end_first, "next_contact": t_second,
             "frames": frames, "dt": sim.dt, "origin": origin, "rows": len(rows),
-            "touched": {k: np.array(v) for k, v in touched_points.items()}}
+            "touched": {k: np.array(v) for k, v in touched_points.items()}, "dissipated": dissipated}
     return Synthetic(rows=rows, block=Block(**{**block.__dict__, "points": nominal}), truth=truth, info=info)
