@@ -144,7 +144,9 @@ def model_datasets(model: Model) -> tuple[dict, dict]:
     law = {"kn": model.law.kn, "en2": model.law.en2, "kt": model.law.kt, "mu": model.law.mu}
     ts = model.time_step
     step = {"dt": float(ts.dt), "critical": float(ts.critical) if math.isfinite(ts.critical) else -1.0,
-            "skin": float(model.skin), "gravity": model.gravity.copy()}
+            # simulation.gravity, not model.gravity (which the current stage may have changed;
+            # each stage's gravity is in the stored scenario text, [[stages]] gravity)
+            "skin": float(model.skin), "gravity": np.asarray(model.scenario.simulation.gravity, float).copy()}
     groups = {"bodies": bodies, "supports": supports, "features": features, "materials": mats,
               "interactions": law, "time_step": step}
     units = {

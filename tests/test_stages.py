@@ -112,6 +112,9 @@ def test_override_valid_in_its_stage_only(tmp_path):
     assert np.all(np.abs(snaps["position"][t > end1 + 0.15, 0, 0] - x_stop) < 1e-4)
     decel = g * (0.8 * math.cos(math.radians(30)) - 0.5)
     assert x_stop - snaps["position"][i1, 0, 0] == pytest.approx(vx[i1] ** 2 / (2 * decel), rel=0.15)
+    # the stored model keeps simulation.gravity, not the first stage's
+    with read_run(tmp_path / "run.h5") as r:
+        np.testing.assert_array_equal(r.model["time_step"]["gravity"], doc["simulation"]["gravity"])
 
 
 def gate_doc():
