@@ -93,7 +93,7 @@ paper-calibration: calibration-support
 
 # A seed ensemble of the small random pour (docs/calibration.md, dembox sweep): long.
 sweep-small-seeds: $(STAMP)
-	@mkdir -p $(CAL)
+	@mkdir -p sweeps
 	$(BIN)/dembox sweep scenarios/sweeps/small_random_seeds.toml
 
 test: $(STAMP)

@@ -634,8 +634,6 @@ def sweep(sweep_file, output, runs_dir, cache_dir, workers, threads, scheduler, 
     out = Path(output or cfg.netcdf)
     runs = Path(runs_dir or cfg.runs)
     cache = Path(cache_dir or cfg.cache or (runs / "cache"))
-    if out.parent and not out.parent.is_dir():
-        _fail(f"{out}: expected an existing directory for the output, found no directory {out.parent}")
     combos = run_documents(cfg, runs)
     if dry_run:
         from .store import StoreError, read_run
@@ -649,6 +647,8 @@ def sweep(sweep_file, output, runs_dir, cache_dir, workers, threads, scheduler, 
                     state = "unreadable"
             click.echo(f"{path}: {state}: " + ", ".join(f"{k} = {v}" for k, v in vals.items()))
         return
+    if out.parent and not out.parent.is_dir():
+        _fail(f"{out}: expected an existing directory for the output, found no directory {out.parent}")
     payloads = [{"scenario": text, "run": path, "source": str(cfg.scenario_path)} for _, _, text, path in combos]
     if not quiet:
         click.echo(f"dembox sweep {sweep_file}: {len(combos)} runs ("

@@ -342,7 +342,6 @@ def identify(tracks: Tracks, block: Block, *, gravity=(0.0, -9.81, 0.0), point_p
     # E1: the points fixed first (their prior then weighted with that fit's residual), then all
     sigma_guess = max(guess["before"]["rms"], guess["after"]["rms"], 1e-6)
     model = _Model(tracks, block, g, names, nominal, R_ref, sigma_guess / point_prior, h_max)
-    n_pts = 3 * len(names)
     fixed = np.zeros(x0.size, bool)
     fixed[NP:] = True
     fixed[20:25] = True                    # no jump in the first fits

@@ -207,8 +207,10 @@ def table(res: dict, cfg) -> str:
     weak = [p for p in PARAMS if not res["summary"][p].get("fixed") and res["summary"][p]["weak"]]
     for p in weak:
         s = res["summary"][p]
-        lines.append(f"  {p} is WEAKLY CONSTRAINED by these impacts: E2G rises by {100 * s['rise_10pct']:.1f} % for a "
-                     f"10 % change of {p}; values in [{_num(p, s['uncertainty_low'])}, {_num(p, s['uncertainty_high'])}] "
-                     "fit about as well")
+        r = s["rise_10pct"]
+        how = (f"rises by only {100 * r:.1f} %" if r >= 1e-3 else "does not rise measurably (< 0.1 %)")
+        lines.append(f"  {p} is WEAKLY CONSTRAINED by these impacts: E2G {how} for a 10 % change of {p}; "
+                     f"values in [{_num(p, s['uncertainty_low'])}, {_num(p, s['uncertainty_high'])}] fit about "
+                     "as well (see the maps)")
     lines.append(f"  ('<[a, b]': the {cfg.band:.0%} band is narrower than the map's grid step)")
     return "\n".join(lines)

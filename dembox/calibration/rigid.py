@@ -16,8 +16,8 @@ import math
 
 import numpy as np
 
-from .. import engine as _engine  # noqa: F401  (sets the Numba cache directory first)
-from numba import njit
+from .. import engine  # noqa: F401  (sets the Numba cache directory before numba is imported)
+from numba import njit  # noqa: E402
 
 H_MAX = 2.0e-4
 

@@ -321,7 +321,7 @@ def collect(cfg: SweepConfig, combos: list, results: list):
             "long_name": ("seed ensemble: " if d.ensemble else "swept parameter: ") + d.key,
             "units": _units_of(d.key), "scenario_key": d.key, "ensemble": int(d.ensemble)})
     first = results[0]
-    names = [k for k in first["metrics"] if isinstance(first["metrics"][k], (int, float)) or first["metrics"][k] is None]
+    names = [k for k, v in first["metrics"].items() if v is None or isinstance(v, (int, float))]
     data_vars = {}
     for name in names:
         arr = np.full(shape, np.nan)
