@@ -573,10 +573,20 @@ def calibrate(calibration, output, fig_dir, cache_dir, workers, scheduler, quiet
         _fail(f"{out}: expected an existing directory for the output, found no directory {out.parent}")
     log = None if quiet or as_json else (lambda s: click.echo(s, err=True))
     try:
+        import tomli_w
+
+        from .calibration.impact import scenario_doc
         from .calibration.objective import case_definition, prepared
-        for im in cfg.impacts:        # every impact readable and simulable before any worker starts
-            prepared(case_definition(im.name, im.kinematics, cfg.block_material, cfg.block_density, im.target,
-                                     horizon=cfg.horizon, clearance=cfg.clearance, dt_safety=cfg.dt_safety))
+        from .scenario import parse_scenario
+        for i, im in enumerate(cfg.impacts):   # every impact readable and simulable before any worker starts
+            case = prepared(case_definition(im.name, im.kinematics, cfg.block_material, cfg.block_density,
+                                            im.target, horizon=cfg.horizon, clearance=cfg.clearance,
+                                            dt_safety=cfg.dt_safety))
+            law = {p: r.from_unit(0.5) for p, r in cfg.ranges.items()}
+            try:
+                parse_scenario(tomli_w.dumps(scenario_doc(case, law)), source=f"impacts[{i}]")
+            except ScenarioError as exc:
+                _fail(f"impacts[{i}] ({im.name}): the simulated scene: {exc}")
     except (InputError, ScenarioError) as exc:
         _input_error(exc)
     except ValueError as exc:
@@ -632,7 +642,7 @@ def sweep(sweep_file, output, runs_dir, cache_dir, workers, threads, scheduler, 
     except InputError as exc:
         _input_error(exc)
     out = Path(output or cfg.netcdf)
-    runs = Path(runs_dir or cfg.runs)
+    runs = Path(runs_dir or cfg.runs).resolve()          # absolute: workers may run elsewhere
     cache = Path(cache_dir or cfg.cache or (runs / "cache"))
     combos = run_documents(cfg, runs)
     if dry_run:

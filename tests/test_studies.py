@@ -217,3 +217,22 @@ def test_cli_sweep_refuses_bad_keys_and_values(tmp_path):
         r = CliRunner().invoke(main, ["sweep", str(sweep)])
         assert r.exit_code == 2 and expect in r.output, r.output
     assert not (tmp_path / "runs").exists()
+
+
+def test_sweep_key_paths():
+    from dembox.calibration.sweep import set_path
+    doc = {"simulation": {"seed": 1}, "interactions": [{"pair": ["brick", "forex"], "mu": 0.46}],
+           "fills": [{"name": "bricks", "count": 10}],
+           "stages": [{"name": "fill", "interactions": [{"pair": ["brick", "brick"], "mu": 0.1}]}]}
+    set_path(doc, "simulation.seed", 7)
+    set_path(doc, "interactions[forex,brick].mu", 0.3)
+    set_path(doc, "fills[bricks].count", 20)
+    set_path(doc, "fills[0].seed", 3)
+    set_path(doc, "stages[fill].interactions[brick,brick].mu", 0.2)
+    assert doc["simulation"]["seed"] == 7 and doc["interactions"][0]["mu"] == 0.3
+    assert doc["fills"][0] == {"name": "bricks", "count": 20, "seed": 3}
+    assert doc["stages"][0]["interactions"][0]["mu"] == 0.2
+    for bad in ("fills[gravel].count", "interactions[brick,granite].mu", "fills[5].count", "output.file.x",
+                "fills[bricks]"):
+        with pytest.raises(KeyError):
+            set_path(doc, bad, 1)

@@ -93,7 +93,7 @@ class Study:
     def __init__(self, cache_dir, *, workers: int | None = None, scheduler: str | None = None,
                  threads_per_worker: int = 1, retries: int = 2, progress=None, worker_env: dict | None = None,
                  client=None):
-        self.cache_dir = str(cache_dir)
+        self.cache_dir = str(Path(cache_dir).resolve())     # workers may not share our working directory
         Path(self.cache_dir).mkdir(parents=True, exist_ok=True)
         self.workers = workers
         self.scheduler = scheduler
