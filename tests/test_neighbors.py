@@ -193,24 +193,47 @@ def test_groups_equal_the_brute_force_lists(skin):
     assert sum(len(v) for v in built.values()) > 30      # a real heap, many groups
 
 
-def test_body_pairs_equal_all_pairs_within_reach():
+def _cores_distance(sim, i, j):
+    """Distance between the cores of bodies i and j (brute force over vertices and edge pairs)."""
+    geo = sim.model.geometry
+    wv, wn = sim.state.world_vertices, sim.state.world_normals
+    d = min(min(_core_distance(wv[v], j, geo, wv, wn) for v in range(geo.vert_start[i], geo.vert_start[i + 1])),
+            min(_core_distance(wv[v], i, geo, wv, wn) for v in range(geo.vert_start[j], geo.vert_start[j + 1])))
+    for ea in range(geo.edge_start[i], geo.edge_start[i + 1]):
+        for eb in range(geo.edge_start[j], geo.edge_start[j + 1]):
+            d = min(d, _segment_segment(wv[geo.edges[ea, 0]], wv[geo.edges[ea, 1]],
+                                        wv[geo.edges[eb, 0]], wv[geo.edges[eb, 1]]))
+    return d
+
+
+def test_body_pairs_are_the_close_pairs():
+    """Free pairs: among those whose bounding spheres are closer than reach_i + reach_j +
+    skin, the oriented-box test drops only pairs whose cores are farther apart than
+    r_i + r_j + skin (checked by brute force); supports: every brick within reach."""
     rng = np.random.default_rng(3)
-    sim = _heap(rng, 300, 0.12)
+    sim = _heap(rng, 150, 0.09)
     geo = sim.model.geometry
     nfree = sim.model.nfree
     skin = 0.004
-    pair_i, pair_j = neighbors.body_pairs(geo, sim.state.pos, sim.state.world_vertices,
-                                          sim.state.world_normals, skin, sim.active)
+    st = sim.state
+    pair_i, pair_j = neighbors.body_pairs(geo, st.pos, st.world_vertices, st.world_normals, skin, sim.active,
+                                          st.rot)
     got = list(zip(pair_i.tolist(), pair_j.tolist()))
     assert got == sorted(got)
     reach = geo.core_radius + geo.radius
-    pos = sim.state.pos[:nfree]
+    pos = st.pos[:nfree]
     d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=2)
     lim = reach[:nfree, None] + reach[None, :nfree] + skin
-    want = {(a, b) for a, b in zip(*np.nonzero((d < lim) & (np.arange(nfree)[:, None] < np.arange(nfree))))}
+    spheres = {(a, b) for a, b in zip(*np.nonzero((d < lim) & (np.arange(nfree)[:, None] < np.arange(nfree))))}
     free_got = {(a, b) for a, b in got if b < nfree}
-    assert free_got == want
-    assert len(want) > 100
+    assert free_got <= spheres
+    dropped = spheres - free_got
+    assert len(dropped) > 0.3 * len(spheres) and len(free_got) > 50      # elongated bricks: many false neighbours
+    for a, b in dropped:
+        assert _cores_distance(sim, a, b) > geo.radius[a] + geo.radius[b] + skin, (a, b)
+    # without rotations (no box test) the list is exactly the sphere pairs
+    pi0, pj0 = neighbors.body_pairs(geo, st.pos, st.world_vertices, st.world_normals, skin, sim.active)
+    assert {(a, b) for a, b in zip(pi0.tolist(), pj0.tolist()) if b < nfree} == spheres
     # the floor: every brick whose centre is within reach + r_floor + skin of the plane y = 0
     near_floor = set(np.nonzero(pos[:, 1] < reach[:nfree] + geo.radius[nfree] + skin)[0].tolist())
     assert {a for a, b in got if b == nfree} == near_floor

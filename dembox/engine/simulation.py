@@ -126,7 +126,7 @@ class Simulation:
         geo = self.model.geometry
         st = self.state
         pair_i, pair_j = neighbors.body_pairs(geo, st.pos, st.world_vertices, st.world_normals, self.skin,
-                                              self.active)
+                                              self.active, st.rot)
         (g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type,
          f_index) = neighbors.build_groups(geo, st.pos, st.rot, st.world_vertices, self.skin,
                                            pair_i, pair_j, self.group_workspace)
