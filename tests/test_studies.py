@@ -108,8 +108,9 @@ def test_cli_calibrate_recovers_en2_and_mu_and_restarts_from_the_cache(short_imp
     assert out["computed"] > 20 and out["cached"] < out["computed"]
     ds = xr.open_dataset(tmp_path / "cal.nc")
     for name, v in ds.variables.items():
-        if name != "impact":
-            assert "units" in v.attrs and "long_name" in v.attrs, name
+        assert "units" in v.attrs and "long_name" in v.attrs, name
+    assert ds["corners_simulated"].dims == ("impact", "frame", "corner", "axis")
+    assert (tmp_path / "figs" / "cal_rebounds.png").exists()
     assert ds["E2G_en2_mu"].shape == (3, 3)
     assert "E2G_kn_kt_kn" not in ds                            # kn and kt_kn were fixed
     assert float(ds["en2_true"]) == 0.53 and float(ds["kn"]) == 1e5
@@ -154,7 +155,7 @@ def _tiny_scenario(path: Path) -> Path:
     return path
 
 
-def test_cli_sweep_grid_ensemble_restart_and_resume(tmp_path):
+def test_cli_sweep_grid_ensemble_restart_and_resume(tmp_path, client):
     sc = _tiny_scenario(tmp_path / "tiny.toml")
     sweep = tmp_path / "sweep.toml"
     sweep.write_text(tomli_w.dumps({
@@ -194,7 +195,8 @@ def test_cli_sweep_grid_ensemble_restart_and_resume(tmp_path):
     for f in (tmp_path / "runs" / "cache").rglob("*.json"):
         if json.loads(f.read_text())["payload"]["run"] == path:
             f.unlink()
-    r = CliRunner().invoke(main, ["sweep", str(sweep), "--workers", "2", "-q"])
+    # this time on an existing cluster (--scheduler)
+    r = CliRunner().invoke(main, ["sweep", str(sweep), "--scheduler", client.scheduler.address, "-q"])
     assert r.exit_code == 0, r.output
     assert "runs: 1 computed, 3 from the cache" in r.output
     with read_run(path) as run:

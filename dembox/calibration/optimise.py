@@ -323,11 +323,20 @@ def calibrate(cfg: CalibrationConfig, study, log=None) -> dict:
     j = int(np.argmin(Eh.sum(axis=1)))
     E_opt = Eh[j]
     truth = _truth(cfg)
+    # the rebounds at the optimum, identified and simulated (Fig. 8): in this process
+    from .impact import simulate
+    trajectories = []
+    for cd in cases:
+        case = prepared(cd)
+        r = simulate(case, optimum, keep=True)
+        trajectories.append({"times": case.times, "identified": case.identified, "simulated": r["simulated"],
+                             "distances": r["distances"]})
     return {"optimum": optimum, "E2G": f_best, "E2_per_impact": E_opt, "summary": summary, "maps": maps,
             "history": ev.history, "impacts": [im.name for im in cfg.impacts], "cases": cases,
             "quadratic": {"c": c, "g": g, "H": H, "free": [PARAMS[k] for k in free]},
             "truth": truth, "wall": time.perf_counter() - t_start,
             "simulations": len(ev.history.U) * len(cases),
+            "trajectories": trajectories,
             "frames": [int(prepared(cd).times.size) for cd in cases],
             "corners": [int(prepared(cd).identified.shape[1]) for cd in cases]}
 

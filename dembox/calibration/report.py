@@ -23,7 +23,7 @@ def _var(data, dims, units, long_name, **attrs):
 def to_dataset(res: dict, cfg) -> xr.Dataset:
     v = {}
     coords = {"impact": xr.Variable(("impact",), np.array(res["impacts"], dtype=object),
-                                    attrs={"long_name": "name of the identified impact"})}
+                                    attrs={"long_name": "name of the identified impact", "units": "1"})}
     for p in PARAMS:
         s = res["summary"][p]
         u, ln = UNITS[p], LONG_NAMES[p]
@@ -76,6 +76,26 @@ def to_dataset(res: dict, cfg) -> xr.Dataset:
         v[f"E2G_{pa}_{pb}"] = _var(mp["E2G"], (cb, ca), "m", f"E2G on the plane ({pa}, {pb}) through the "
                                    "optimum (Fig. 7)",
                                    **{f"{o}_fixed": float(res["optimum"][o]) for o in others})
+    tr = res.get("trajectories") or []
+    if tr:
+        nf = max(t["times"].size for t in tr)
+        ncor = max(t["identified"].shape[1] for t in tr)
+        ti = np.full((len(tr), nf), np.nan)
+        xi = np.full((len(tr), nf, ncor, 3), np.nan)
+        xs = np.full((len(tr), nf, ncor, 3), np.nan)
+        for m, t in enumerate(tr):
+            n, c = t["identified"].shape[:2]
+            ti[m, :n] = t["times"]
+            xi[m, :n, :c] = t["identified"]
+            xs[m, :n, :c] = t["simulated"]
+        coords["axis"] = xr.Variable(("axis",), np.array(["x", "y", "z"], dtype=object),
+                                     attrs={"long_name": "world axis (y up)", "units": "1"})
+        v["frame_time"] = _var(ti, ("impact", "frame"), "s", "time after the impact of the frames compared in E2")
+        v["corners_identified"] = _var(xi, ("impact", "frame", "corner", "axis"), "m",
+                                       "the block's corners on the identified flight after the impact")
+        v["corners_simulated"] = _var(xs, ("impact", "frame", "corner", "axis"), "m",
+                                      "the block's corners simulated from the identified state before the impact "
+                                      "with the optimal contact law")
     U, E, St = res["history"].arrays()
     ranges = [cfg.ranges[p] for p in PARAMS]
     for k, p in enumerate(PARAMS):
@@ -146,6 +166,32 @@ def figures(res: dict, cfg, outdir, stem: str = "calibration") -> list:
         fig.tight_layout()
         p = out / f"{stem}_maps.png"
         fig.savefig(p, dpi=120)
+        plt.close(fig)
+        written.append(p)
+    # the rebounds at the optimum (Fig. 8): centre of the corners and one corner, identified and simulated
+    tr = res.get("trajectories") or []
+    if tr:
+        fig, axes = plt.subplots(len(tr), 3, figsize=(11, 2.4 * len(tr) + 0.6), squeeze=False, sharex="row")
+        for m, (t, name) in enumerate(zip(tr, res["impacts"])):
+            for a, axis in enumerate("xyz"):
+                ax = axes[m, a]
+                ci = t["identified"].mean(axis=1)[:, a]
+                cs = t["simulated"].mean(axis=1)[:, a]
+                ax.plot(t["times"], ci, "-", color="k", lw=1.2, label="identified")
+                ax.plot(t["times"], cs, "--", color="C3", lw=1.2, label="simulated")
+                ax.plot(t["times"], t["identified"][:, 0, a], "-", color="0.6", lw=0.8)
+                ax.plot(t["times"], t["simulated"][:, 0, a], "--", color="C1", lw=0.8)
+                ax.set_ylabel(f"{axis} (m)")
+                if m == len(tr) - 1:
+                    ax.set_xlabel("t after the impact (s)")
+                if a == 0:
+                    ax.set_title(f"{name}: mean corner distance {np.mean(t['distances']) * 1e3:.2f} mm",
+                                 fontsize=8, loc="left")
+        axes[0, 2].legend(fontsize=7, loc="best")
+        fig.suptitle("rebounds at the optimum: centre of the corners (thick) and corner 0 (thin)", fontsize=9)
+        fig.tight_layout()
+        p = out / f"{stem}_rebounds.png"
+        fig.savefig(p, dpi=110)
         plt.close(fig)
         written.append(p)
     # convergence: E2G of every evaluation, by stage
