@@ -55,9 +55,24 @@ def _lower_bound(sorted_keys, key):
 
 
 @njit(cache=True, _nrt=False, inline='always')
-def _support_near(i, j, geo, pos, wv, wn, skin):
-    res = closest_feature(pos[i, 0], pos[i, 1], pos[i, 2], j, geo, wv, wn)
+def _support_near(i, j, geo, pos, wv, wn, skin, rot, box_c, box_h, use_boxes):
+    """Whether free body i may touch support j: the distance from i's centre to j's core
+    below core_radius_i + r_i + r_j + skin.  With use_boxes, a centre farther than that
+    from j's oriented core box (a lower bound of the distance to the core) is refused
+    before the feature-by-feature distance."""
     reach = geo.core_radius[i] + geo.radius[i] + geo.radius[j] + skin
+    if use_boxes:
+        sj = geo.shape_index[j]
+        dx, dy, dz = pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2]
+        gap2 = 0.0
+        for k in range(3):
+            local = rot[j, 0, k] * dx + rot[j, 1, k] * dy + rot[j, 2, k] * dz - box_c[sj, k]
+            out = abs(local) - box_h[sj, k]
+            if out > 0.0:
+                gap2 += out * out
+        if gap2 >= reach * reach:
+            return False
+    res = closest_feature(pos[i, 0], pos[i, 1], pos[i, 2], j, geo, wv, wn)
     if res[0] != 0:
         return res[2] < reach
     # the centre projects on no feature (inside a closed support): keep the pair
@@ -201,7 +216,7 @@ def _pairs_range(geo, pos, wv, wn, rot, box_c, box_h, use_boxes, skin, active, r
             n = _free_pairs_of(i, geo, pos, rot, box_c, box_h, use_boxes, reach, skin, cells, order,
                                sorted_keys, write, base, pair_i, pair_j)
         for j in range(nfree, nbody):
-            if active[j] != 0 and _support_near(i, j, geo, pos, wv, wn, skin):
+            if active[j] != 0 and _support_near(i, j, geo, pos, wv, wn, skin, rot, box_c, box_h, use_boxes):
                 if write:
                     pair_i[base + n] = i
                     pair_j[base + n] = j
