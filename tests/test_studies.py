@@ -238,3 +238,25 @@ def test_sweep_key_paths():
                 "fills[bricks]"):
         with pytest.raises(KeyError):
             set_path(doc, bad, 1)
+
+
+def test_impact_case_starts_clear_of_its_target(short_impact):
+    from dembox.calibration.impact import Target, prepare, simulate
+    from dembox.calibration.kinematics import read_kinematics
+    kin = read_kinematics(short_impact)
+    law = {"en2": 0.53, "mu": 0.46, "kn": 1e5, "kt_kn": 0.42}
+    for surface in (0.0, "touching"):
+        case = prepare("l", kin, "brick", 1700.0, Target(material="forex", surface=surface))
+        if surface == "touching":
+            assert case.surface_height == pytest.approx(kin.block.lowest(kin.rotation, kin.position))
+        else:
+            assert case.surface_height == 0.0
+        st = case.start
+        assert case.n0 >= 1
+        assert kin.block.lowest(st["rotation"], st["position"]) >= case.surface_height + 1e-4
+        # tau = 10 tau_ref, cut at the last filmed frame
+        assert case.horizon == pytest.approx(min(10 * case.tau_ref, kin.window[1]), abs=kin.frame_interval)
+        good = simulate(case, law)
+        bad = simulate(case, dict(law, en2=0.2))
+        assert np.isfinite(good["E2"]) and good["E2"] < bad["E2"]
+        assert good["frames"] == case.times.size and good["corners"] == 8
