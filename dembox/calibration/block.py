@@ -125,7 +125,8 @@ def block_from_doc(doc: dict, source: str, prefix: str = "") -> Block:
 
 
 def write_block(block: Block, path) -> None:
-    Path(path).write_text(tomli_w.dumps(block.as_doc()), encoding="utf-8")
+    from .kinematics import compact_toml
+    Path(path).write_text(compact_toml(tomli_w.dumps(block.as_doc())), encoding="utf-8")
 
 
 def box_corner(block: Block, signs) -> np.ndarray:

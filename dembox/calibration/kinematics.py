@@ -8,6 +8,7 @@ block frame into the world frame (the scenario's convention); t = 0 is the impac
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -110,8 +111,19 @@ HEADER = ("# dembox impact kinematics (docs/calibration.md): t = 0 is the impact
           "# orientation_deg = [ax, ay, az] with R = Rz(az) Ry(ay) Rx(ax), for reading only.\n")
 
 
+_ARRAY = re.compile(r"\[\n((?:[ \t]+[^\[\]\n{}]+,\n)+)\]")
+
+
+def compact_toml(text: str) -> str:
+    """tomli_w's output with every array of plain values on one line: [0.1, 0.2, 0.3]."""
+    def one_line(m):
+        items = [x.strip().rstrip(",") for x in m.group(1).splitlines() if x.strip()]
+        return "[" + ", ".join(items) + "]"
+    return _ARRAY.sub(one_line, text)
+
+
 def write_kinematics(k: Kinematics, path) -> None:
-    text = HEADER + tomli_w.dumps(k.as_doc())
+    text = HEADER + compact_toml(tomli_w.dumps(k.as_doc()))
     p = Path(path)
     tmp = p.with_name(p.name + ".tmp")
     tmp.write_text(text, encoding="utf-8")
