@@ -212,7 +212,7 @@ def build_law(interactions, mat_index: dict) -> Law:
     return Law(kn=kn, en2=en2, kt=kt, mu=mu)
 
 
-def _shape_of(spec) -> "shp.Shape":
+def shape_from_spec(spec) -> "shp.Shape":
     if spec.type == "box":
         return shp.box_shape(spec.name, spec.size, spec.radius)
     if spec.type == "sphere":
@@ -237,7 +237,7 @@ def build_model(scenario, *, allow_unstable_dt: bool | None = None) -> Model:
     """Arrays of the scene.  Raises TimeStepError for a dt above the stable limit."""
     materials = list(scenario.materials)
     mat_index = {m: k for k, m in enumerate(materials)}
-    shape_cache = {name: _shape_of(spec) for name, spec in scenario.shapes.items()}
+    shape_cache = {name: shape_from_spec(spec) for name, spec in scenario.shapes.items()}
 
     body_shapes, names, shape_names, mats, pos, quat, vel, angvel = [], [], [], [], [], [], [], []
     masses, inertias = [], []

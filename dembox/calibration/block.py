@@ -82,11 +82,11 @@ def shape_spec(table, key: str, source: str):
 
 
 def make_block(table: dict, points: dict | None = None, key: str = "shape", source: str = "<block>") -> Block:
-    from ..model import _shape_of
+    from ..model import shape_from_spec
     from ..shapes import ShapeError
     spec = shape_spec(table, key, source)
     try:
-        s = _shape_of(spec)
+        s = shape_from_spec(spec)
     except ShapeError as exc:
         raise InputError(f"{key}.{exc.where}" if exc.where else key, "a valid convex shape", str(exc),
                          source=source) from None
