@@ -343,16 +343,30 @@ def packing_key(scenario, model, k: int) -> str:
 
 
 def save_packing(path: Path, key: str, checkpoint: dict, meta: dict) -> None:
-    """Add (or replace) the packing `key` in `path`, atomically (copy, write, rename)."""
-    import h5py
+    """Add (or replace) the packing `key` in `path`, atomically (copy, write, rename).
+
+    Several runs may save packings into one file at the same time (a sweep): an
+    exclusive lock on `path.lock` serialises the copy-write-rename, and each
+    writer's temporary file has its own name, so no packing is lost."""
+    import fcntl
+    import tempfile
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    if tmp.exists():
-        tmp.unlink()
+    with open(path.with_name(path.name + ".lock"), "a") as lock:
+        fcntl.flock(lock.fileno(), fcntl.LOCK_EX)
+        fd, name = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+        os.close(fd)
+        _write_packing(path, Path(name), key, checkpoint, meta)
+
+
+def _write_packing(path: Path, tmp: Path, key: str, checkpoint: dict, meta: dict) -> None:
+    import h5py
+
     if path.exists():
         shutil.copyfile(path, tmp)
+    else:
+        tmp.unlink()
     try:
         with h5py.File(tmp, "a") as f:
             f.attrs["format"] = PACKING_FORMAT

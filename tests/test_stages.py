@@ -395,3 +395,28 @@ def test_cli_check_accepts_the_staged_scenarios():
         r = CliRunner().invoke(main, ["check", str(repo / "scenarios" / name)])
         assert r.exit_code == 0, r.output
         assert "supports" in r.output and "release_box.gate" in r.output
+
+
+def test_concurrent_packing_saves_lose_nothing(tmp_path):
+    """Eight writers saving different packings into one file at once (as the runs of a
+    sweep may): every packing is there afterwards, and no temporary file is left."""
+    import threading
+
+    from dembox.stages import load_packing, save_packing
+    path = tmp_path / "packings" / "shared.h5"
+    ck = {"pos": np.arange(12.0).reshape(4, 3), "step": 7, "time": 0.5, "name": "x", "flag": True}
+
+    def save(k):
+        save_packing(path, f"key{k}", dict(ck, step=k), {"note": f"writer {k}"})
+
+    threads = [threading.Thread(target=save, args=(k,)) for k in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for k in range(8):
+        got = load_packing(path, f"key{k}")
+        assert got is not None, k
+        checkpoint, meta = got
+        assert checkpoint["step"] == k and np.array_equal(checkpoint["pos"], ck["pos"])
+    assert not list(path.parent.glob("*.tmp"))
