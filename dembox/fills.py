@@ -30,7 +30,7 @@ import numpy as np
 from numba import njit
 
 from . import shapes as shp
-from .scenario.geometry import quat_to_matrix as _qmat
+from .shapes import quat_to_matrix as _qmat
 from .scenario.model import WALL_FACES, BodySpec, ContainerSpec, FillSpec, ShapeSpec
 
 AXIS_LETTERS = ("x", "y", "z")

@@ -71,6 +71,11 @@ def deposit_map(ds, path, name: str = ""):
     ax.set_title(f"{name or _label(ds, 'deposit')}\nL = {_val(ds, 'L'):.3f} m, R = {R:.3f} m, "
                  f"W = {_val(ds, 'W'):.3f} m, H = {_val(ds, 'H') * 1000:.1f} mm", fontsize=9)
     ax.legend(fontsize=7, loc="best")
+    _save(plt, fig, path)
+
+
+def _save(plt, fig, path):
+    """Lay out, write the PNG and free the figure."""
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -108,9 +113,7 @@ def profile(ds, path, name: str = ""):
     ax.set_title(f"{name or _label(ds, 'profile')}\nlongitudinal outline; H = {_val(ds, 'H') * 1000:.1f} mm, "
                  f"X_CM = {xc:.3f} m", fontsize=9)
     ax.legend(fontsize=7, loc="best")
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    _save(plt, fig, path)
 
 
 def front_velocity(ds, path, name: str = ""):
@@ -128,9 +131,7 @@ def front_velocity(ds, path, name: str = ""):
     ax.set_ylabel("mass-front velocity (m/s)")
     ax.set_title(f"{name or _label(ds, 'front')}\nafter the release at t = {rel:.3g} s", fontsize=9)
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    _save(plt, fig, path)
 
 
 def energy(ds, path, name: str = ""):
@@ -175,9 +176,7 @@ def energy(ds, path, name: str = ""):
     ax2.plot(t_all[sel], ds["energy_closure_error"].values[sel], color="k", lw=1)
     ax2.set_ylabel("closure error (J)")
     ax2.set_xlabel("time (s)")
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    _save(plt, fig, path)
 
 
 FIGURES = {"deposit_map": deposit_map, "profile": profile, "front_velocity": front_velocity, "energy": energy}

@@ -97,6 +97,22 @@ def _features(D):
     return np.column_stack(cols)
 
 
+def _local_fit(ev, free, x, h):
+    """Quadratic surface of E2G (summed over impacts) through the evaluations within 2 h
+    of x (free coordinates), and the box [lo, hi] of steps from x it is trusted in.
+
+    Returns (c, g, H, lo, hi, U, Eh, Uf, near): the surface, its box, and the
+    evaluation history it was fitted on (all points U, their per-impact errors
+    Eh, free coordinates Uf, and the mask of those used)."""
+    U, Eh, _ = ev.history.arrays()
+    Uf = U[:, free]
+    near = np.max(np.abs(Uf - x), axis=1) <= 2.0 * h + 1e-12
+    c, g, H = _quadratic(Uf[near] - x, Eh[near].sum(axis=1))
+    lo = np.maximum(-2.0 * h, -x)
+    hi = np.minimum(2.0 * h, 1.0 - x)
+    return c, g, H, lo, hi, U, Eh, Uf, near
+
+
 def _quadratic(D, y):
     """Fit y ~ c + g.D + D.H.D / 2 (least squares); returns (c, g, H)."""
     n, d = D.shape
@@ -205,14 +221,7 @@ def calibrate(cfg: CalibrationConfig, study, log=None) -> dict:
     h = cfg.design
     design = [np.clip(x + p, 0.0, 1.0) for p in _ccd(d, h)]
     ev([embed(p) for p in design], "design")
-    U, Eh, _ = ev.history.arrays()
-    Uf = U[:, free]
-    near = np.max(np.abs(Uf - x), axis=1) <= 2.0 * h + 1e-12
-    D = Uf[near] - x
-    Gh = Eh[near].sum(axis=1)
-    c, g, H = _quadratic(D, Gh)
-    lo = np.maximum(-2.0 * h, -x)
-    hi = np.minimum(2.0 * h, 1.0 - x)
+    c, g, H, lo, hi, U, Eh, Uf, near = _local_fit(ev, free, x, h)
     dq, fq = _box_min(c, g, H, lo, hi)
     uq = np.clip(x + dq, 0.0, 1.0)
     Eq = ev([embed(uq)], "refine").sum(axis=1)[0]
@@ -221,14 +230,8 @@ def calibrate(cfg: CalibrationConfig, study, log=None) -> dict:
     else:
         x_best, f_best = x, fx
     # refit around the final optimum
-    U, Eh, _ = ev.history.arrays()
-    Uf = U[:, free]
-    near = np.max(np.abs(Uf - x_best), axis=1) <= 2.0 * h + 1e-12
+    c, g, H, lo, hi, U, Eh, Uf, near = _local_fit(ev, free, x_best, h)
     D = Uf[near] - x_best
-    Gh = Eh[near].sum(axis=1)
-    c, g, H = _quadratic(D, Gh)
-    lo = np.maximum(-2.0 * h, -x_best)
-    hi = np.minimum(2.0 * h, 1.0 - x_best)
     per_impact = []
     for m in range(len(cases)):
         cm, gm, Hm = _quadratic(D, Eh[near][:, m])

@@ -19,6 +19,9 @@ import numpy as np
 from .. import engine  # noqa: F401  (sets the Numba cache directory before numba is imported)
 from numba import njit  # noqa: E402
 
+from ..engine.geometry import quat_to_matrix_into  # noqa: E402
+from ..shapes import quat_to_matrix  # noqa: E402,F401  (re-exported for the calibration modules)
+
 H_MAX = 2.0e-4
 
 
@@ -54,16 +57,6 @@ def matrix_to_rotvec(R) -> np.ndarray:
             axis = -axis
         return a * axis / np.linalg.norm(axis)
     return a / (2.0 * math.sin(a)) * w
-
-
-def quat_to_matrix(q) -> np.ndarray:
-    w, x, y, z = (float(c) for c in q)
-    n = w * w + x * x + y * y + z * z
-    s = 2.0 / n
-    return np.array([
-        [1 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y)],
-        [s * (x * y + w * z), 1 - s * (x * x + z * z), s * (y * z - w * x)],
-        [s * (x * z - w * y), s * (y * z + w * x), 1 - s * (x * x + y * y)]])
 
 
 def matrix_to_quat(R) -> np.ndarray:
@@ -131,6 +124,18 @@ def _rk4(q, wb, h, J, Jinv):
 
 
 @njit(cache=True)
+def _advance(q, wb, span, h_max, J, Jinv):
+    """(q, wb) after a time span (either sign), in equal RK4 steps of at most h_max."""
+    if span == 0.0:
+        return q, wb
+    n = max(1, int(math.ceil(abs(span) / h_max - 1e-12)))
+    h = span / n
+    for _ in range(n):
+        q, wb = _rk4(q, wb, h, J, Jinv)
+    return q, wb
+
+
+@njit(cache=True)
 def _propagate_sorted(q0, wb0, J, Jinv, taus, h_max, out_q, out_wb):
     """taus: same sign, |tau| non-decreasing; out_q[k], out_wb[k] at taus[k]."""
     q = q0.copy()
@@ -138,31 +143,10 @@ def _propagate_sorted(q0, wb0, J, Jinv, taus, h_max, out_q, out_wb):
     t = 0.0
     for k in range(taus.shape[0]):
         target = taus[k]
-        span = target - t
-        if span != 0.0:
-            n = int(math.ceil(abs(span) / h_max - 1e-12))
-            if n < 1:
-                n = 1
-            h = span / n
-            for _ in range(n):
-                q, wb = _rk4(q, wb, h, J, Jinv)
-            t = target
+        q, wb = _advance(q, wb, target - t, h_max, J, Jinv)
+        t = target
         out_q[k, :] = q
         out_wb[k, :] = wb
-
-
-@njit(cache=True)
-def _quat_mat(q, R):
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    R[0, 0] = 1 - 2 * (y * y + z * z)
-    R[0, 1] = 2 * (x * y - w * z)
-    R[0, 2] = 2 * (x * z + w * y)
-    R[1, 0] = 2 * (x * y + w * z)
-    R[1, 1] = 1 - 2 * (x * x + z * z)
-    R[1, 2] = 2 * (y * z - w * x)
-    R[2, 0] = 2 * (x * z - w * y)
-    R[2, 1] = 2 * (y * z + w * x)
-    R[2, 2] = 1 - 2 * (x * x + y * y)
 
 
 def rotations(R0, omega0, J, taus, h_max: float = H_MAX):
@@ -187,7 +171,7 @@ def rotations(R0, omega0, J, taus, h_max: float = H_MAX):
         _propagate_sorted(q0, wb0, J, Jinv, np.ascontiguousarray(taus[order]), h_max, oq, ow)
         for k, i in enumerate(order):
             Rk = np.empty((3, 3))
-            _quat_mat(oq[k], Rk)
+            quat_to_matrix_into(oq[k], Rk)
             Rs[i] = Rk
             ws[i] = Rk @ ow[k]
     return Rs, ws
@@ -203,16 +187,9 @@ def _branch_points(q0, wb0, J, Jinv, r0, v0, g, taus, order, body_pts, pidx, h_m
     for kk in range(order.shape[0]):
         k = order[kk]
         target = taus[k]
-        span = target - t
-        if span != 0.0:
-            n = int(math.ceil(abs(span) / h_max - 1e-12))
-            if n < 1:
-                n = 1
-            h = span / n
-            for _ in range(n):
-                q, wb = _rk4(q, wb, h, J, Jinv)
-            t = target
-        _quat_mat(q, R)
+        q, wb = _advance(q, wb, target - t, h_max, J, Jinv)
+        t = target
+        quat_to_matrix_into(q, R)
         b = body_pts[pidx[k]]
         for a in range(3):
             out[k, a] = (r0[a] + v0[a] * target + 0.5 * g[a] * target * target

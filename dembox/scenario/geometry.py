@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 
+from ..shapes import quat_to_matrix
 from .model import WALL_FACES
 
 # box vertex k has these signs (same numbering as dembox.shapes.box_shape); faces CCW from outside
@@ -85,16 +86,6 @@ def bevel_is_valid(core: np.ndarray) -> bool:
                 if not core[k, a] > core[partner, a]:
                     return False
     return True
-
-
-def quat_to_matrix(q) -> np.ndarray:
-    w, x, y, z = (float(c) for c in q)
-    n = w * w + x * x + y * y + z * z
-    s = 2.0 / n
-    return np.array([
-        [1 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y)],
-        [s * (x * y + w * z), 1 - s * (x * x + z * z), s * (y * z - w * x)],
-        [s * (x * z - w * y), s * (y * z + w * x), 1 - s * (x * x + y * y)]])
 
 
 def wall_box(size, thickness: float, wall: str):
