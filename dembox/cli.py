@@ -186,7 +186,10 @@ def info(runfile, rebound, as_json):
                                      "segments": c["segments"], "source": c["source"]}
         if rebound:
             from .analysis.impact import first_rebound
-            out["rebound"] = first_rebound(run)
+            try:
+                out["rebound"] = first_rebound(run)
+            except ValueError as e:
+                _fail(f"{runfile}: {e}")
     if as_json:
         click.echo(json.dumps(out, indent=2))
         return

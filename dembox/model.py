@@ -36,7 +36,7 @@ State = namedtuple("State", [
 #: (topology from the Verlet list, force history, this step's force, cumulative dissipation)
 Contacts = namedtuple("Contacts", [
     "body_i", "body_j", "key", "side", "vertex", "other", "feat_start", "feat_stop",
-    "kind", "fn", "ft", "overlap", "point", "normal", "force", "diss_normal", "diss_friction"])
+    "kind", "fn", "ft", "overlap", "point", "normal", "force", "diss_normal", "diss_friction", "gap_ref"])
 #: the candidate features of the other body listed for each vertex group
 Features = namedtuple("Features", ["ftype", "findex"])
 

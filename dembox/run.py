@@ -48,7 +48,7 @@ STATE_UNITS = {"pos": "m", "quat": "1", "vel": "m/s", "angvel": "rad/s", "angmom
                "acc": "m/s2", "angacc": "rad/s2", "force": "N", "torque": "N m"}
 CONTACT_UNITS = {"body_i": "1", "body_j": "1", "key": "1", "side": "1", "vertex": "1", "other": "1",
                  "feat_start": "1", "feat_stop": "1", "kind": "1", "fn": "N", "ft": "N", "overlap": "m",
-                 "point": "m", "normal": "1", "force": "N", "diss_normal": "J", "diss_friction": "J"}
+                 "point": "m", "normal": "1", "force": "N", "diss_normal": "J", "diss_friction": "J", "gap_ref": "m"}
 
 
 class RunError(Exception):
@@ -76,16 +76,50 @@ class Schedule:
         return cls(dt=dt, total_steps=total, snapshot_steps=snap, checkpoint_steps=ckpt)
 
 
+#: the per-body snapshot fields a scenario may ask for (output.fields): row shape per body,
+#: dtype, units, description.  Only the fields asked for are gathered (docs/physics.md).
+SNAPSHOT_FIELD_SPECS = {
+    "position": ((3,), "f8", "m", "centre of mass of each free body (world frame)"),
+    "orientation": ((4,), "f8", "1", "unit quaternion [w, x, y, z] turning body (principal) axes into world axes"),
+    "velocity": ((3,), "f8", "m/s", "velocity of the centre of mass"),
+    "angular_velocity": ((3,), "f8", "rad/s", "angular velocity (world frame)"),
+    "contact_force": ((3,), "f8", "N", "sum of the contact forces on the body (world frame; gravity not included)"),
+    "contact_torque": ((3,), "f8", "N m", "sum of the contact torques about the centre of mass (world frame)"),
+    "coordination": ((), "i4", "1", "number of bodies and supports the body touches"),
+}
+
+
+def snapshot_fields(sim: Simulation, fields) -> dict:
+    """The per-body snapshot fields named in `fields`, gathered from the state (copies)."""
+    n = sim.model.nfree
+    st = sim.state
+    out = {}
+    for name in fields:
+        if name == "position":
+            out[name] = st.pos[:n].copy()
+        elif name == "orientation":
+            out[name] = st.quat[:n].copy()
+        elif name == "velocity":
+            out[name] = st.vel[:n].copy()
+        elif name == "angular_velocity":
+            out[name] = st.angvel[:n].copy()
+        elif name == "contact_force":
+            out[name] = st.force[:n].copy()
+        elif name == "contact_torque":
+            out[name] = st.torque[:n].copy()
+        elif name == "coordination":
+            out[name] = sim.coordination()
+        else:  # pragma: no cover - the scenario parser refuses other names
+            raise KeyError(name)
+    return out
+
+
 def series_specs(model: Model) -> dict:
     n = model.nfree
-    snapshots = {
-        "time": SeriesSpec((), "f8", "s", "simulated time"),
-        "position": SeriesSpec((n, 3), "f8", "m", "centre of mass of each free body (world frame)"),
-        "orientation": SeriesSpec((n, 4), "f8", "1",
-                                  "unit quaternion [w, x, y, z] turning body (principal) axes into world axes"),
-        "velocity": SeriesSpec((n, 3), "f8", "m/s", "velocity of the centre of mass"),
-        "angular_velocity": SeriesSpec((n, 3), "f8", "rad/s", "angular velocity (world frame)"),
-    }
+    snapshots = {"time": SeriesSpec((), "f8", "s", "simulated time")}
+    for name in model.scenario.output.fields:
+        shape, dtype, units, desc = SNAPSHOT_FIELD_SPECS[name]
+        snapshots[name] = SeriesSpec((n,) + shape, dtype, units, desc)
     energy = {"time": SeriesSpec((), "f8", "s", "simulated time")}
     for name, desc in ENERGY_TERMS.items():
         energy[name] = SeriesSpec((), "f8", "J", desc)
@@ -180,11 +214,10 @@ class Rows:
         self.energy_reference.append(row)
 
     def record(self, sim: Simulation) -> None:
-        n = sim.model.nfree
-        st = sim.state
         t = sim.time
-        self.snapshots.append({"time": t, "position": st.pos[:n].copy(), "orientation": st.quat[:n].copy(),
-                               "velocity": st.vel[:n].copy(), "angular_velocity": st.angvel[:n].copy()})
+        row = {"time": t}
+        row.update(snapshot_fields(sim, sim.model.scenario.output.fields))
+        self.snapshots.append(row)
         e = sim.energies()
         row = {"time": t}
         row.update({k: e[k] for k in ENERGY_TERMS})

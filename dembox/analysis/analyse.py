@@ -18,7 +18,7 @@ import numpy as np
 from ..scenario import ScenarioError, load_scenario, parse_scenario
 from ..store import StoreError, read_run
 from . import geometry
-from .deposit import deposit_metrics
+from .deposit import deposit_metrics, snapshot_velocities
 from .frame import Settings, resolve, surface_indices
 from .series import time_series
 
@@ -113,8 +113,9 @@ def analyse_run(path, *, time: float | None = None, scenario: str | None = None,
         if math.isfinite(release_time) and release_time <= times[row] + 1e-12:
             r0 = _nearest_row(times, release_time)
             release_pos = run.series("snapshots", names=["position"], rows=slice(r0, r0 + 1))["position"][0]
-        dep = deposit_metrics(geo, s["position"][0], s["orientation"][0], s["velocity"][0],
-                              s["angular_velocity"][0], settings, surface, release_pos)
+        vel, angvel = snapshot_velocities(s)
+        dep = deposit_metrics(geo, s["position"][0], s["orientation"][0], vel, angvel, settings, surface,
+                              release_pos)
         ser = time_series(run, geo, settings, every=series_every, progress=progress) if series else None
         names = [st.name for st in sc.run_stages()]
         return Analysis(path=str(path), title=run.title, status=run.status, dembox_version=run.dembox_version,

@@ -74,13 +74,35 @@ def body_reach(geo) -> np.ndarray:
     return reach + geo.radius
 
 
+def snapshot_velocities(snapshot: dict, row: int = 0):
+    """(velocity, angular_velocity) of one snapshot row, each None when the run did not store it
+    (output.fields)."""
+    vel = snapshot["velocity"][row] if "velocity" in snapshot else None
+    angvel = snapshot["angular_velocity"][row] if "angular_velocity" in snapshot else None
+    return vel, angvel
+
+
+def body_speed(geo, vel, angvel) -> np.ndarray | None:
+    """Largest speed of a point of each body, |v| + |w| reach (m/s); None without velocities.
+    A run that stored velocities but not angular velocities counts |v| alone."""
+    if vel is None:
+        return None
+    speed = np.linalg.norm(vel, axis=1)
+    if angvel is not None:
+        speed = speed + np.linalg.norm(angvel, axis=1) * body_reach(geo)
+    return speed
+
+
 def left_out(geo, pos, vel, angvel, settings) -> tuple[np.ndarray, np.ndarray]:
-    """(in_box, moving): boolean arrays over the bodies."""
+    """(in_box, moving): boolean arrays over the bodies.  Without stored velocities
+    (vel None) no body counts as moving."""
     if settings.release_box is not None:
         in_box = in_container(settings.release_box, pos)
     else:
         in_box = np.zeros(geo.n, bool)
-    speed = np.linalg.norm(vel, axis=1) + np.linalg.norm(angvel, axis=1) * body_reach(geo)
+    speed = body_speed(geo, vel, angvel)
+    if speed is None:
+        return in_box, np.zeros(geo.n, bool)
     moving = speed > settings.moving_speed
     return in_box, moving & ~in_box
 

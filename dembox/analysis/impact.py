@@ -14,6 +14,9 @@ def first_rebound(run, body: int = 0) -> dict | None:
     taken on kinetic + potential energy relative to the impact height.
     """
     snaps = run.series("snapshots")
+    if "velocity" not in snaps or "angular_velocity" not in snaps:
+        raise ValueError("the restitution needs the snapshot velocities: this run did not store them "
+                         "(output.fields lacks \"velocity\" or \"angular_velocity\")")
     counts = run.series("contacts")
     touching = (counts["body_body"] + counts["body_support"]) > 0
     if not touching.any():

@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from .deposit import body_reach
+from .deposit import body_speed, snapshot_velocities
 from .energy import energy_closure
 from .geometry import posed, rasterize, swept_bounds
 from .maps import GridError, classify, grid_around
@@ -116,6 +116,8 @@ def front_at(geo, pos, quat, vel, settings) -> dict:
         return out
     front = float(hi[dep, 0].max())
     out["front_x"] = front
+    if vel is None:
+        return out
     band = dep[hi[dep, 0] >= front - settings.front_band]
     vx = frame.rotate(np.asarray(vel, float)[band])[:, 0]
     m = geo.mass[band]
@@ -137,24 +139,23 @@ def time_series(run, geo, settings, every: int = 1, progress=None) -> dict:
     frame = settings.frame
     mass = geo.mass
     M = float(mass.sum())
-    reach = body_reach(geo)
     out = {name: np.full(len(rows), np.nan) for name in SERIES}
     out["time"] = times[rows]
     for j, row in enumerate(rows):
         s = run.series("snapshots", rows=slice(row, row + 1))
         pos, quat = s["position"][0], s["orientation"][0]
-        vel, w = s["velocity"][0], s["angular_velocity"][0]
+        vel, w = snapshot_velocities(s)
         f = front_at(geo, pos, quat, vel, settings)
         for k, v in f.items():
             out[k][j] = v
         P = frame.to_frame(pos)
-        U = frame.rotate(vel)
         cm = (mass[:, None] * P).sum(axis=0) / M
-        vcm = (mass[:, None] * U).sum(axis=0) / M
         out["cm_x"][j], out["cm_y"][j], out["cm_z"][j] = cm
-        out["cm_vx"][j], out["cm_vy"][j], out["cm_vz"][j] = vcm
-        speed = np.linalg.norm(vel, axis=1) + np.linalg.norm(w, axis=1) * reach
-        out["fraction_moving"][j] = float(np.mean(speed > settings.moving_speed))
+        if vel is not None:  # the velocity series stay NaN for a run that stored no velocities
+            vcm = (mass[:, None] * frame.rotate(vel)).sum(axis=0) / M
+            out["cm_vx"][j], out["cm_vy"][j], out["cm_vz"][j] = vcm
+            speed = body_speed(geo, vel, w)
+            out["fraction_moving"][j] = float(np.mean(speed > settings.moving_speed))
         if progress is not None:
             progress(j + 1, len(rows))
     t = out["time"]

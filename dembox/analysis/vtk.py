@@ -9,7 +9,9 @@ out exact (their normal is in the set), the rounded edges and corners as flat
 chamfers, inscribed in the true surface.
 
 Files: <dir>/<stem>_<k>.vtp (k = snapshot number, 5 digits; cell data `body`
-(index of the free body), `speed` (m/s, of its centre of mass) and `stage`),
+(index of the free body), `stage`, and where the run stored them (output.fields)
+`speed` (m/s, of its centre of mass), `contact_force` (N, magnitude of the summed
+contact force) and `coordination` (bodies and supports touched)),
 <dir>/<stem>_supports_<s>.vtp (the supports present during stage s) and
 <dir>/<stem>.pvd listing them with their times (part 0: bodies, part 1: supports).
 Arrays are base64 "binary" with a UInt64 size header, world coordinates, metres.
@@ -234,10 +236,16 @@ def export_vtk(run, outdir, stem: str, rows, stage_of_row, support_sets, progres
     for j, row in enumerate(rows):
         s = run.series("snapshots", rows=slice(row, row + 1))
         p, conn, off, own = posed_mesh(body_meshes, s["position"][0], s["orientation"][0])
-        speed = np.linalg.norm(s["velocity"][0], axis=1).astype(np.float32)
+        data = {"body": own}
+        if "velocity" in s:
+            data["speed"] = np.linalg.norm(s["velocity"][0], axis=1).astype(np.float32)[own]
+        if "contact_force" in s:
+            data["contact_force"] = np.linalg.norm(s["contact_force"][0], axis=1).astype(np.float32)[own]
+        if "coordination" in s:
+            data["coordination"] = np.asarray(s["coordination"][0], np.int32)[own]
+        data["stage"] = np.full(own.shape[0], int(stage_of_row[j]), np.int32)
         path = outdir / f"{stem}_{row:05d}.vtp"
-        write_polydata(path, p, conn, off, {"body": own, "speed": speed[own],
-                                    "stage": np.full(own.shape[0], int(stage_of_row[j]), np.int32)})
+        write_polydata(path, p, conn, off, data)
         written.append(path)
         entries.append((float(times[row]), path.name, sup_files.get(int(stage_of_row[j]))))
         if progress is not None:

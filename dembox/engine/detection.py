@@ -296,3 +296,88 @@ def edge_edge_contact(ea, eb, geo, wv):
     if dist <= 0.0:
         return False, math.inf, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     return True, dist, ax, ay, az, bx, by, bz
+
+
+# --------------------------------------------------------------------------- distance bounds
+# Lower bounds on how far a contact group is from touching, for skipping groups that cannot
+# touch before the next rebuild (loop._evaluate_group).  Each is at most the true distance
+# between the two cores' features, so that "bound - (how far the bodies have moved) > radii"
+# proves the group apart.
+
+@njit(cache=True, inline="always", _nrt=False)
+def listed_features_distance_bound(px, py, pz, feat_type, feat_index, start, stop, geo):
+    """A lower bound on the distance from the point p (in the other body's own frame) to
+    the union of the listed candidate features (shape-table rows): exact for vertices and
+    edges (the segment), for a face the distance to its plane combined with how far p's
+    projection lies outside the polygon's most violated edge (at most the distance to
+    the polygon, which is convex)."""
+    bv = geo.shape_vertices
+    bn = geo.shape_normals
+    best2 = math.inf
+    for k in range(start, stop):
+        t = feat_type[k]
+        i = feat_index[k]
+        if t == FEATURE_FACE:
+            d = px * bn[i, 0] + py * bn[i, 1] + pz * bn[i, 2] - geo.shape_face_offset[i]
+            out = 0.0
+            for e in range(geo.shape_face_poly[i], geo.shape_face_poly[i + 1]):
+                v = geo.shape_face_edge_offset[e] - (px * geo.shape_face_edge_normal[e, 0]
+                                                     + py * geo.shape_face_edge_normal[e, 1]
+                                                     + pz * geo.shape_face_edge_normal[e, 2])
+                if v > out:
+                    out = v
+            d2 = d * d + out * out
+        elif t == FEATURE_EDGE:
+            a = geo.shape_edges[i, 0]
+            q = geo.shape_edges[i, 1]
+            ax, ay, az = bv[a, 0], bv[a, 1], bv[a, 2]
+            ex, ey, ez = bv[q, 0] - ax, bv[q, 1] - ay, bv[q, 2] - az
+            s = ((px - ax) * ex + (py - ay) * ey + (pz - az) * ez) / (ex * ex + ey * ey + ez * ez)
+            s = min(1.0, max(0.0, s))
+            qx = ax + s * ex - px
+            qy = ay + s * ey - py
+            qz = az + s * ez - pz
+            d2 = qx * qx + qy * qy + qz * qz
+        else:
+            qx = bv[i, 0] - px
+            qy = bv[i, 1] - py
+            qz = bv[i, 2] - pz
+            d2 = qx * qx + qy * qy + qz * qz
+        if d2 < best2:
+            best2 = d2
+    return math.sqrt(best2)
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def segment_distance(ea, eb, geo, wv):
+    """Distance between the edges ea and eb as segments (world vertices wv): the clamped
+    closest points of two segments (parallel ones included)."""
+    a0 = geo.edges[ea, 0]
+    a1 = geo.edges[ea, 1]
+    b0 = geo.edges[eb, 0]
+    b1 = geo.edges[eb, 1]
+    pax, pay, paz = wv[a0, 0], wv[a0, 1], wv[a0, 2]
+    pbx, pby, pbz = wv[b0, 0], wv[b0, 1], wv[b0, 2]
+    d1x, d1y, d1z = wv[a1, 0] - pax, wv[a1, 1] - pay, wv[a1, 2] - paz
+    d2x, d2y, d2z = wv[b1, 0] - pbx, wv[b1, 1] - pby, wv[b1, 2] - pbz
+    rx, ry, rz = pax - pbx, pay - pby, paz - pbz
+    a = d1x * d1x + d1y * d1y + d1z * d1z
+    e = d2x * d2x + d2y * d2y + d2z * d2z
+    b = d1x * d2x + d1y * d2y + d1z * d2z
+    c = d1x * rx + d1y * ry + d1z * rz
+    f = d2x * rx + d2y * ry + d2z * rz
+    denom = a * e - b * b
+    s = 0.0
+    if denom > 1.0e-12 * a * e:
+        s = min(1.0, max(0.0, (b * f - c * e) / denom))
+    t = (b * s + f) / e
+    if t < 0.0:
+        t = 0.0
+        s = min(1.0, max(0.0, -c / a))
+    elif t > 1.0:
+        t = 1.0
+        s = min(1.0, max(0.0, (b - c) / a))
+    dx = pax + s * d1x - (pbx + t * d2x)
+    dy = pay + s * d1y - (pby + t * d2y)
+    dz = paz + s * d1z - (pbz + t * d2z)
+    return math.sqrt(dx * dx + dy * dy + dz * dz)

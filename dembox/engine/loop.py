@@ -29,7 +29,7 @@ from numba import njit, prange
 from .contact_law import normal_elastic_energy, normal_force
 from .detection import (FEATURE_NONE, FEATURE_VERTEX, KIND_EDGE_EDGE, KIND_NONE, SIDE_EDGE_EDGE,
                         SIDE_VERTEX_OF_I, closest_listed_feature_body, edge_edge_contact,
-                        vertex_kind)
+                        listed_features_distance_bound, segment_distance, vertex_kind)
 from .geometry import quat_multiply, quat_to_matrix_into
 
 STATUS_OK = 0
@@ -202,18 +202,28 @@ def _open_group(c, g, law, geo):
 
 
 @njit(cache=True, _nrt=False, inline='always')
-def edge_group_contact(c, g, geo, wv):
-    """Edge-edge group g now: (kind, overlap, point, normal), kind 0 when apart."""
+def edge_group_contact(c, g, geo, wv, moved_sum):
+    """Edge-edge group g now: (kind, overlap, point, normal, gap), kind 0 when apart.
+
+    gap: when apart, a lower bound on the distance between the two swept edges
+    (segment distance minus the radii) if it exceeds moved_sum, else -inf (not worth
+    computing: the group cannot be skipped); -inf when touching."""
     ri = geo.radius[c.body_i[g]]
     rj = geo.radius[c.body_j[g]]
     rsum = ri + rj
     ok, dist, ax, ay, az, bx, by, bz = edge_edge_contact(c.vertex[g], c.other[g], geo, wv)
     if not ok or dist >= rsum:
-        return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        if ok:
+            gap = dist - rsum        # interior closest points: the segment distance itself
+        else:
+            gap = segment_distance(c.vertex[g], c.other[g], geo, wv) - rsum
+        if gap <= moved_sum:
+            gap = -math.inf
+        return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, gap
     nx, ny, nz = (ax - bx) / dist, (ay - by) / dist, (az - bz) / dist
     return (KIND_EDGE_EDGE, rsum - dist,
             0.5 * ((ax - ri * nx) + (bx + rj * nx)), 0.5 * ((ay - ri * ny) + (by + rj * ny)),
-            0.5 * ((az - ri * nz) + (bz + rj * nz)), nx, ny, nz)
+            0.5 * ((az - ri * nz) + (bz + rj * nz)), nx, ny, nz, -math.inf)
 
 
 @njit(cache=True, inline="always", _nrt=False)
@@ -229,8 +239,12 @@ def _in_vertex_region(v, px, py, pz, geo, wv):
 
 
 @njit(cache=True, _nrt=False, inline='always')
-def vertex_group_contact(c, feats, g, geo, wv, wn, pos, rot):
-    """Vertex group g now: (kind, overlap, point, normal), kind 0 when apart."""
+def vertex_group_contact(c, feats, g, geo, wv, wn, pos, rot, moved_sum):
+    """Vertex group g now: (kind, overlap, point, normal, gap), kind 0 when apart.
+
+    gap: when apart, a lower bound on the distance from the swept vertex to the listed
+    features (listed_features_distance_bound minus the radii) if the closest feature's
+    distance leaves room for it to exceed moved_sum, else -inf; -inf when touching."""
     i = c.body_i[g]
     j = c.body_j[g]
     ri = geo.radius[i]
@@ -251,7 +265,8 @@ def vertex_group_contact(c, feats, g, geo, wv, wn, pos, rot):
     ftype, feat, dist, cbx, cby, cbz, nbx, nby, nbz = closest_listed_feature_body(
         bx, by, bz, other, feats.ftype, feats.findex, c.feat_start[g], c.feat_stop[g], geo)
     if ftype == FEATURE_NONE or dist >= rsum:
-        return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, _vertex_gap(
+            bx, by, bz, feats, c.feat_start[g], c.feat_stop[g], geo, dist, rsum, moved_sum)
     cx = pos[other, 0] + r00 * cbx + r01 * cby + r02 * cbz
     cy = pos[other, 1] + r10 * cbx + r11 * cby + r12 * cbz
     cz = pos[other, 2] + r20 * cbx + r21 * cby + r22 * cbz
@@ -264,47 +279,87 @@ def vertex_group_contact(c, feats, g, geo, wv, wn, pos, rot):
         w = feat - geo.shape_vert_start[geo.shape_index[other]] + geo.vert_start[other]
         if side != SIDE_VERTEX_OF_I or not _in_vertex_region(v, wv[w, 0], wv[w, 1], wv[w, 2],
                                                              geo, wv):
-            return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+            # within reach but counted elsewhere: never skipped
+            return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -math.inf
     kind = vertex_kind(ftype)
     if side == SIDE_VERTEX_OF_I:
         # n from j's core to the vertex of i
         return (kind, rsum - dist, 0.5 * ((px - ri * nx) + (cx + rj * nx)),
                 0.5 * ((py - ri * ny) + (cy + rj * ny)), 0.5 * ((pz - ri * nz) + (cz + rj * nz)),
-                nx, ny, nz)
+                nx, ny, nz, -math.inf)
     # vertex of j: n points from i's core to it; the contact normal (j -> i) is -n
     return (kind, rsum - dist, 0.5 * ((cx + ri * nx) + (px - rj * nx)),
             0.5 * ((cy + ri * ny) + (py - rj * ny)), 0.5 * ((cz + ri * nz) + (pz - rj * nz)),
-            -nx, -ny, -nz)
-
-
-@njit(cache=True, _nrt=False)
-def _evaluate_range(geo, law, st, c, feats, dt, start, stop):
-    for g in range(start, stop):
-        _evaluate_group(geo, law, st, c, feats, dt, g)
-
-
-@njit(cache=True, parallel=True, _nrt=False)
-def evaluate_contacts(geo, law, st, c, feats, dt, parallel):
-    """Contact geometry and forces of every group (Eqs. 1-4), history updated in place."""
-    n = c.body_i.shape[0]
-    if parallel:
-        for k in prange(n_chunks(n)):
-            _evaluate_range(geo, law, st, c, feats, dt, k * CHUNK, min(n, (k + 1) * CHUNK))
-    else:
-        _evaluate_range(geo, law, st, c, feats, dt, 0, n)
+            -nx, -ny, -nz, -math.inf)
 
 
 @njit(cache=True, _nrt=False, inline='always')
-def _evaluate_group(geo, law, st, c, feats, dt, g):
-    if c.side[g] == SIDE_EDGE_EDGE:
-        kind, h, px, py, pz, nx, ny, nz = edge_group_contact(c, g, geo, st.world_vertices)
+def _vertex_gap(bx, by, bz, feats, start, stop, geo, dist, rsum, moved_sum):
+    """The gap bound of an apart vertex group (see vertex_group_contact); dist is the
+    closest listed feature's distance (inf when none reports one), an upper bound on
+    the lower bound, so the bound is computed only when it may exceed moved_sum."""
+    if dist - rsum <= moved_sum:
+        return -math.inf
+    gap = listed_features_distance_bound(bx, by, bz, feats.ftype, feats.findex, start, stop, geo) - rsum
+    return gap if gap > moved_sum else -math.inf
+
+
+@njit(cache=True, _nrt=False)
+def _evaluate_range(geo, law, st, c, feats, dt, moved, skip, start, stop):
+    for g in range(start, stop):
+        _evaluate_group(geo, law, st, c, feats, dt, moved, skip, g)
+
+
+@njit(cache=True, parallel=True, _nrt=False)
+def evaluate_contacts(geo, law, st, c, feats, dt, moved, skip, parallel):
+    """Contact geometry and forces of every group (Eqs. 1-4), history updated in place.
+
+    moved[b]: bound on how far any core point of free body b is from where it was at the
+    last rebuild (displacement_since_rebuild, for the positions of this evaluation).
+    skip: leave out the groups proven apart (see _evaluate_group); False evaluates every
+    group, with the same result."""
+    n = c.body_i.shape[0]
+    if parallel:
+        for k in prange(n_chunks(n)):
+            _evaluate_range(geo, law, st, c, feats, dt, moved, skip, k * CHUNK, min(n, (k + 1) * CHUNK))
     else:
-        kind, h, px, py, pz, nx, ny, nz = vertex_group_contact(c, feats, g, geo, st.world_vertices,
-                                                               st.world_normals, st.pos, st.rot)
+        _evaluate_range(geo, law, st, c, feats, dt, moved, skip, 0, n)
+
+
+@njit(cache=True, _nrt=False, inline='always')
+def _moved_sum(geo, c, moved, g):
+    """How far the two bodies of group g may have moved since the rebuild, at most."""
+    j = c.body_j[g]
+    return moved[c.body_i[g]] + (moved[j] if j < geo.nfree else 0.0)
+
+
+@njit(cache=True, _nrt=False, inline='always')
+def _evaluate_group(geo, law, st, c, feats, dt, moved, skip, g):
+    # Skipping apart groups.  D_b(t) = moved[b] bounds how far any core point of b is at t
+    # from where it was at the rebuild, so between two evaluations at s and t it has moved
+    # at most D_b(s) + D_b(t).  When the group was apart at s with gap(s) (a lower bound on
+    # its feature distance minus the radii), gap_ref = gap(s) - D_i(s) - D_j(s), and
+    # gap(t) >= gap_ref - D_i(t) - D_j(t) > 0 proves it still apart at t: it has no history
+    # (kind 0, fn 0), its evaluation would write nothing, so it is left out.  gap_ref is
+    # -inf for touching groups, after every rebuild and when no useful bound is known.
+    if skip and c.gap_ref[g] > 0.0:
+        if c.gap_ref[g] > _moved_sum(geo, c, moved, g) * (1.0 + 1.0e-12) + 1.0e-15:
+            return
+    moved_sum = _moved_sum(geo, c, moved, g) if skip else math.inf
+    if c.side[g] == SIDE_EDGE_EDGE:
+        kind, h, px, py, pz, nx, ny, nz, gap = edge_group_contact(c, g, geo, st.world_vertices, moved_sum)
+    else:
+        kind, h, px, py, pz, nx, ny, nz, gap = vertex_group_contact(c, feats, g, geo, st.world_vertices,
+                                                                    st.world_normals, st.pos, st.rot,
+                                                                    moved_sum)
     if kind == KIND_NONE:
         if c.kind[g] != KIND_NONE or c.fn[g] != 0.0:
             _open_group(c, g, law, geo)
+        if skip:
+            c.gap_ref[g] = gap - moved_sum
         return
+    if skip:
+        c.gap_ref[g] = -math.inf
     i = c.body_i[g]
     j = c.body_j[g]
     mi = geo.material[i]
@@ -512,7 +567,7 @@ def _displacement_body(geo, st, ref_pos, ref_quat, dt, b):
 
 @njit(cache=True, _nrt=False)
 def advance(geo, law, st, c, feats, body_start, body_groups, ref_pos, ref_quat, gravity, dt, skin,
-            n_steps, counts, flags, moved, parallel):
+            n_steps, counts, flags, moved, skip, parallel):
     """Run up to n_steps steps; counts[0] is the step counter.
 
     parallel: run the kernels on all threads (worth it from a few dozen bodies;
@@ -522,12 +577,15 @@ def advance(geo, law, st, c, feats, body_start, body_groups, ref_pos, ref_quat, 
     Returns (status, steps_done): STATUS_REBUILD after a step when the next
     drift would take some body more than skin / 2 from where it was at the last
     rebuild (the caller rebuilds the lists and calls again); STATUS_NONFINITE
-    when a value is not finite."""
+    when a value is not finite.
+
+    moved must hold displacement_since_rebuild for the state given (kick_and_check keeps it
+    up to date from step to step); skip: see evaluate_contacts."""
     nfree = geo.nfree
     limit = 0.5 * skin
     for s in range(n_steps):
         drift(geo, st, dt, parallel)
-        evaluate_contacts(geo, law, st, c, feats, dt, parallel)
+        evaluate_contacts(geo, law, st, c, feats, dt, moved, skip, parallel)
         accumulate_forces(geo, st, c, body_start, body_groups, parallel)
         kick_and_check(geo, st, gravity, dt, flags, ref_pos, ref_quat, moved, parallel)
         counts[0] += 1
@@ -541,8 +599,9 @@ def advance(geo, law, st, c, feats, body_start, body_groups, ref_pos, ref_quat, 
 
 
 @njit(cache=True, _nrt=False)
-def initial_forces(geo, law, st, c, feats, body_start, body_groups, gravity, flags, parallel):
-    """Contacts, forces and accelerations at t = 0 (contacts start with no history)."""
-    evaluate_contacts(geo, law, st, c, feats, 0.0, parallel)
+def initial_forces(geo, law, st, c, feats, body_start, body_groups, gravity, flags, moved, parallel):
+    """Contacts, forces and accelerations at t = 0 (contacts start with no history; every
+    group evaluated)."""
+    evaluate_contacts(geo, law, st, c, feats, 0.0, moved, False, parallel)
     accumulate_forces(geo, st, c, body_start, body_groups, parallel)
     kick(geo, st, gravity, 0.0, False, flags, parallel)

@@ -53,6 +53,7 @@ def empty_contacts(n: int) -> Contacts:
             fields[name] = np.zeros((n, 3))
         else:
             fields[name] = np.zeros(n)
+    fields["gap_ref"][:] = -np.inf      # no gap known: evaluated (loop._evaluate_group)
     return Contacts(**fields)
 
 
@@ -83,6 +84,8 @@ class Simulation:
         self.energy_acc = np.zeros(loop.N_ENERGY_ACC)
         self.flags = np.zeros(max(model.nfree, 1), np.int64)
         self.moved = np.zeros(max(model.nfree, 1))
+        #: leave out the contact groups proven apart (exact: the same result either way)
+        self.skip_apart = True
         self.dt = model.time_step.dt
         self.skin = model.skin
         self.initial_energy = None
@@ -102,7 +105,7 @@ class Simulation:
             self.active[index[name]] = 0
         self.rebuild()
         loop.initial_forces(self.model.geometry, self.law, self.state, self.contacts_, self.features,
-                            self.body_start, self.body_groups, self.model.gravity, self.flags, self.parallel)
+                            self.body_start, self.body_groups, self.model.gravity, self.flags, self.moved, self.parallel)
 
     def set_law(self, law) -> None:
         """Contact parameters from now on (a stage's overrides); histories are kept."""
@@ -155,7 +158,7 @@ class Simulation:
         st.angvel_half[...] = st.angvel
         self.rebuild()
         loop.initial_forces(geo, self.law, st, self.contacts_, self.features, self.body_start,
-                            self.body_groups, self.model.gravity, self.flags, self.parallel)
+                            self.body_groups, self.model.gravity, self.flags, self.moved, self.parallel)
         self._check_flags()
         self.initial_energy = self.energies()
 
@@ -169,11 +172,15 @@ class Simulation:
         """Advance exactly n_steps steps (rebuilding the Verlet lists when needed)."""
         remaining = int(n_steps)
         m = self.model
+        # the displacement bounds of the current state (the apart-group skipping relies on
+        # them; after initialise or restore they are not yet known)
+        loop.displacement_since_rebuild(m.geometry, self.state, self.ref_pos, self.ref_quat, self.dt,
+                                        self.moved, self.parallel)
         while remaining > 0:
             status, done = loop.advance(m.geometry, self.law, self.state, self.contacts_, self.features,
                                         self.body_start, self.body_groups, self.ref_pos, self.ref_quat,
                                         m.gravity, self.dt, self.skin, remaining, self.counts,
-                                        self.flags, self.moved, self.parallel)
+                                        self.flags, self.moved, self.skip_apart, self.parallel)
             remaining -= done
             if status == loop.STATUS_NONFINITE:
                 self._check_flags()
@@ -250,6 +257,19 @@ class Simulation:
         out["max_overlap"] = float(np.max(c.overlap[touching])) if np.any(touching) else 0.0
         return out
 
+    def coordination(self) -> np.ndarray:
+        """Number of bodies and supports each free body touches (int32, one per free body)."""
+        c = self.contacts_
+        nbody, nfree = self.model.nbody, self.model.nfree
+        touching = c.kind != 0
+        bi = c.body_i[touching].astype(np.int64)
+        bj = c.body_j[touching].astype(np.int64)
+        # a pair's groups may list it either way round (the vertices of each body on the other)
+        pairs = np.unique(np.minimum(bi, bj) * nbody + np.maximum(bi, bj))
+        i, j = pairs // nbody, pairs % nbody
+        count = np.bincount(i, minlength=nbody) + np.bincount(j, minlength=nbody)
+        return count[:nfree].astype(np.int32)
+
     def check_energy(self, tolerance: float = 0.05) -> None:
         """Stop the run when the mechanical energy grows beyond what gravity supplied.
 
@@ -297,7 +317,10 @@ class Simulation:
         st = self.state
         for name in STATE_FIELDS:
             getattr(st, name)[...] = ckpt[name]
-        self.contacts_ = Contacts(**{name: np.array(ckpt["contact_" + name]) for name in CONTACT_FIELDS})
+        fields = {name: np.array(ckpt["contact_" + name]) for name in CONTACT_FIELDS if "contact_" + name in ckpt}
+        if "gap_ref" not in fields:   # checkpoints written before groups were skipped: none is
+            fields["gap_ref"] = np.full(fields["body_i"].shape[0], -np.inf)
+        self.contacts_ = Contacts(**fields)
         findex = np.array(ckpt["feature_index"], np.int64)
         ftype = np.array(ckpt["feature_type"], np.int64)
         if int(ckpt.get("feature_index_space", FEATURE_INDEX_BODY)) == FEATURE_INDEX_BODY:

@@ -30,6 +30,8 @@ class Output:
     file: str                 # relative to the current working directory
     snapshot_every: float     # s of simulated time
     checkpoint_every: float   # s of simulated time
+    # per-body fields stored at each snapshot (SNAPSHOT_FIELDS); only these are gathered
+    fields: tuple[str, ...] = ("position", "orientation", "velocity", "angular_velocity")
 
 
 @dataclass(frozen=True)

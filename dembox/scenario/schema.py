@@ -47,7 +47,11 @@ ANALYSIS_KEYS = ("origin", "downstream", "up", "surface", "release_box", "releas
 #: the [analysis] table does not change the simulation: left out of the canonical hash
 NOT_HASHED = ("analysis",)
 SIMULATION_KEYS = ("dt", "duration", "gravity", "seed", "dt_safety", "allow_unstable_dt", "skin")
-OUTPUT_KEYS = ("file", "snapshot_every", "checkpoint_every")
+OUTPUT_KEYS = ("file", "snapshot_every", "checkpoint_every", "fields")
+#: per-body snapshot fields (docs/scenario.md); position and orientation are always stored
+SNAPSHOT_FIELDS = ("position", "orientation", "velocity", "angular_velocity", "contact_force",
+                   "contact_torque", "coordination")
+REQUIRED_SNAPSHOT_FIELDS = ("position", "orientation")
 MATERIAL_KEYS = ("density",)
 INTERACTION_KEYS = ("pair", "kn", "en2", "kt_kn", "mu")
 SHAPE_TYPES = ("box", "polyhedron", "sphere")
@@ -334,7 +338,32 @@ def _parse_output(ctx: _Ctx, doc: dict, dt: float | None) -> Output:
         if dt is not None and v < dt:
             raise ctx.err(f"{p}.{k}", f"at least simulation.dt = {dt!r} s", _show(t[k]))
         vals[k] = v
+    if "fields" in t:
+        vals["fields"] = _parse_snapshot_fields(ctx, t["fields"], f"{p}.fields")
     return Output(file=file, **vals)
+
+
+def _parse_snapshot_fields(ctx: _Ctx, raw: Any, key: str) -> tuple[str, ...]:
+    """output.fields: the per-body snapshot fields, in SNAPSHOT_FIELDS order."""
+    listed = ", ".join(f'"{n}"' for n in SNAPSHOT_FIELDS)
+    expected = f"an array of field names, from {listed}"
+    if not isinstance(raw, list):
+        raise ctx.err(key, expected, _describe(raw))
+    seen: list[str] = []
+    for j, name in enumerate(raw):
+        if not isinstance(name, str) or name not in SNAPSHOT_FIELDS:
+            close = difflib.get_close_matches(name, SNAPSHOT_FIELDS, n=1) if isinstance(name, str) else []
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            raise ctx.err(f"{key}[{j}]", f"one of {listed}{hint}",
+                          f'"{name}"' if isinstance(name, str) else _describe(name))
+        if name in seen:
+            raise ctx.err(f"{key}[{j}]", "each field once", f'"{name}" twice')
+        seen.append(name)
+    missing = [n for n in REQUIRED_SNAPSHOT_FIELDS if n not in seen]
+    if missing:
+        raise ctx.err(key, "a list that includes " + " and ".join(f'"{n}"' for n in REQUIRED_SNAPSHOT_FIELDS)
+                      + " (every analysis needs them)", "no " + ", ".join(f'"{n}"' for n in missing))
+    return tuple(n for n in SNAPSHOT_FIELDS if n in seen)
 
 
 def _parse_materials(ctx: _Ctx, doc: dict) -> dict[str, Material]:

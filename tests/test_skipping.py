@@ -1,0 +1,115 @@
+"""Apart contact groups are skipped between rebuilds (loop._evaluate_group): the gap
+bounds are lower bounds of the true feature distances, and skipping changes the cost,
+never the result."""
+from __future__ import annotations
+
+import numpy as np
+
+from dembox.engine.detection import (FEATURE_EDGE, FEATURE_FACE, SIDE_EDGE_EDGE, SIDE_VERTEX_OF_I,
+                                     listed_features_distance_bound, segment_distance)
+
+from test_neighbors import _heap, _point_segment, _segment_segment
+
+
+def _polygon_distance(p, f, geo, wv, wn):
+    """Distance from p to the convex polygon of face f (brute force: plane or boundary)."""
+    loop_ = geo.face_vertex[geo.face_offsets[f]:geo.face_offsets[f + 1]]
+    n = wn[f]
+    a0 = wv[loop_[0]]
+    d = np.dot(p - a0, n)
+    q = p - d * n
+    inside = all(np.dot(np.cross(wv[loop_[(k + 1) % len(loop_)]] - wv[loop_[k]], q - wv[loop_[k]]), n) >= 0.0
+                 for k in range(len(loop_)))
+    if inside:
+        return abs(d)
+    return min(_point_segment(p, wv[loop_[k]], wv[loop_[(k + 1) % len(loop_)]]) for k in range(len(loop_)))
+
+
+def _settled_heap(n=30, steps=20000, skip=True):
+    sim = _heap(np.random.default_rng(3), n, 0.0, lattice=True)
+    sim.skip_apart = skip
+    sim.initialise()
+    sim.advance(steps)
+    return sim
+
+
+def test_gap_bounds_never_exceed_the_true_distances():
+    sim = _settled_heap()                 # the heap landing: groups at every distance within the skin
+    geo, st, c, f = sim.model.geometry, sim.state, sim.contacts_, sim.features
+    wv, wn = st.world_vertices, st.world_normals
+    ratios, exact = [], 0
+    for g in range(len(c.body_i)):
+        i, j = int(c.body_i[g]), int(c.body_j[g])
+        if c.side[g] == SIDE_EDGE_EDGE:
+            got = segment_distance(int(c.vertex[g]), int(c.other[g]), geo, wv)
+            e, o = int(c.vertex[g]), int(c.other[g])
+            ref = _segment_segment(wv[geo.edges[e, 0]], wv[geo.edges[e, 1]], wv[geo.edges[o, 0]], wv[geo.edges[o, 1]])
+            assert abs(got - ref) <= 1e-12, (g, got, ref)       # exact: the clamped closest points
+            continue
+        other = j if c.side[g] == SIDE_VERTEX_OF_I else i
+        p = wv[int(c.vertex[g])]
+        R = st.rot[other]
+        pb = R.T @ (p - st.pos[other])                     # the vertex in the other body's frame
+        got = listed_features_distance_bound(pb[0], pb[1], pb[2], f.ftype, f.findex, int(c.feat_start[g]),
+                                             int(c.feat_stop[g]), geo)
+        true = np.inf
+        for k in range(c.feat_start[g], c.feat_stop[g]):
+            t, idx = int(f.ftype[k]), int(f.findex[k])
+            if t == FEATURE_FACE:
+                face = idx - geo.shape_face_start[geo.shape_index[other]] + geo.face_start[other]
+                true = min(true, _polygon_distance(p, face, geo, wv, wn))
+            elif t == FEATURE_EDGE:
+                e = idx - geo.shape_edge_start[geo.shape_index[other]] + geo.edge_start[other]
+                true = min(true, _point_segment(p, wv[geo.edges[e, 0]], wv[geo.edges[e, 1]]))
+            else:
+                v = idx - geo.shape_vert_start[geo.shape_index[other]] + geo.vert_start[other]
+                true = min(true, np.linalg.norm(wv[v] - p))
+        assert got <= true + 1e-12, (g, got, true)           # a lower bound ...
+        ratios.append(got / true if true > 0 else 1.0)
+        exact += abs(got - true) <= 1e-12
+    ratios = np.array(ratios)
+    assert len(ratios) > 50
+    # ... and a tight one: exact for vertices, edges and faces the vertex projects into
+    assert exact > 0.8 * len(ratios) and np.median(ratios) > 0.999, (exact, len(ratios), np.median(ratios))
+
+
+def _state(sim):
+    st = sim.state
+    out = {k: getattr(st, k).copy() for k in ("pos", "vel", "quat", "angmom", "force", "torque")}
+    c = sim.contacts_
+    out.update({"c_" + k: getattr(c, k).copy() for k in c._fields if k != "gap_ref"})
+    out["energy_acc"] = sim.energy_acc.copy()
+    return out
+
+
+def test_skipping_changes_nothing_but_the_work():
+    """A heap falling and piling up for 0.18 s, with and without skipping: bit-identical
+    state, contacts and energy; in the pile at the end most apart groups are skipped."""
+    a = _settled_heap(skip=False)
+    b = _settled_heap(skip=True)
+    sa, sb = _state(a), _state(b)
+    for k in sa:
+        assert sa[k].tobytes() == sb[k].tobytes(), k
+    c = b.contacts_
+    apart = c.kind == 0
+    nfree = b.model.nfree
+    moved = b.moved
+    msum = moved[c.body_i] + np.where(c.body_j < nfree, moved[np.minimum(c.body_j, nfree - 1)], 0.0)
+    skipped = c.gap_ref > msum
+    assert apart.sum() > 100
+    assert skipped.sum() > 0.5 * apart.sum(), (skipped.sum(), apart.sum())
+    assert not np.any(skipped & ~apart)
+
+
+def test_checkpoints_without_gap_bounds_resume_the_same_run():
+    a = _settled_heap(steps=6000)
+    ck = a.checkpoint()
+    old = {k: v for k, v in ck.items() if k != "contact_gap_ref"}     # written before the skipping
+    b = _heap(np.random.default_rng(3), 30, 0.0, lattice=True)
+    b.restore(old)
+    assert np.all(np.isneginf(b.contacts_.gap_ref))
+    a.advance(3000)
+    b.advance(3000)
+    sa, sb = _state(a), _state(b)
+    for k in sa:
+        assert sa[k].tobytes() == sb[k].tobytes(), k
