@@ -255,7 +255,7 @@ def checkpoint_units() -> dict:
 
 
 class _Interrupt:
-    """SIGINT/SIGTERM set a flag; the loop checkpoints at the next step boundary."""
+    """SIGINT/SIGTERM set a flag; the loop checkpoints within at most 20000 steps or 1e6 body-steps."""
 
     def __init__(self):
         self.requested = None
@@ -398,6 +398,8 @@ def run_scenario(scenario, output: Path | str | None = None, *, resume: bool = F
         rows.stages.extend(runner.stage_row(r) for r in runner.records)
         store.commit(rows.take(specs), checkpoint(), ckpt_units, status="running")
     progress = Progress(quiet, runner.planned_total(), sched.dt, sim.step)
+    # about 1e6 body-steps (a second or less) between two looks at the interruption flag
+    slice_steps = max(64, min(20_000, 1_000_000 // max(1, model.nfree)))
     runner.progress_shown = not quiet
     wall0 = _time.perf_counter()
     status, message = "complete", ""
@@ -409,7 +411,13 @@ def run_scenario(scenario, output: Path | str | None = None, *, resume: bool = F
                              (sim.step // sched.snapshot_steps + 1) * sched.snapshot_steps)
                 if stop_after_steps is not None:
                     target = min(target, max(stop_after_steps, sim.step + 1))
-                sim.advance(target - sim.step)
+                # in slices, so that an interruption is served within about a second of wall
+                # time even for large scenes (slicing changes nothing: advance(a + b) is
+                # bit-identical to advance(a); advance(b))
+                # (interrupted between snapshots, the checkpoint is taken off the snapshot grid:
+                # the resumed run goes on from that step to the next snapshot)
+                while sim.step < target and interrupt.requested is None:
+                    sim.advance(min(target - sim.step, slice_steps))
                 reason = runner.check_end()
                 on_snapshot = sim.step % sched.snapshot_steps == 0 or reason is not None
                 if on_snapshot:

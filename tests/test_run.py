@@ -137,6 +137,39 @@ def test_sigint_writes_a_checkpoint_and_exits_cleanly(tmp_path):
         assert run.rows("snapshots") >= 1
 
 
+def test_sigint_between_sparse_snapshots_is_served_at_once_and_resumes_bit_identical(tmp_path):
+    """With one snapshot a second of simulated time (500 000 steps), the interruption is
+    not kept waiting for the next snapshot: the checkpoint is taken off the snapshot grid
+    within a few seconds, and the resumed run ends bit-identical to an uninterrupted one."""
+    doc = drop_doc(duration=2.0)
+    doc["simulation"]["dt"] = 2.0e-6
+    doc["output"]["snapshot_every"] = 1.0
+    doc["output"]["checkpoint_every"] = 1.0
+    sc_path = write_scenario(doc, tmp_path / "drop.toml")
+    out = tmp_path / "int.h5"
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    proc = subprocess.Popen(DEMBOX + ["run", sc_path, "-o", str(out), "--quiet"], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not out.exists():
+        time.sleep(0.05)
+    time.sleep(0.5)
+    sent = time.time()
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    waited = time.time() - sent
+    assert proc.returncode == 130, err
+    with read_run(out) as run:
+        step = run.checkpoint_attrs["step"]
+    assert 0 < step < 1_000_000 and step % 500_000 != 0    # off the snapshot grid
+    assert waited < 10.0, waited                           # the checkpoint commit included
+    r = subprocess.run(DEMBOX + ["run", sc_path, "-o", str(out), "--quiet", "--resume"], env=env,
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    whole = run_scenario(load_scenario(sc_path), tmp_path / "whole.h5", quiet=True)
+    assert_identical(everything(out)[0], everything(whole.path)[0])
+
+
 # 10 --------------------------------------------------------------------- bad input
 def _cli_refuses(tmp_path, doc, key, *fragments, args=()):
     out = tmp_path / "never.h5"
