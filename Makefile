@@ -105,3 +105,41 @@ clean:
 # saved packings (stage save_state files) of the scenarios above
 clean-packings:
 	rm -rf packings
+
+# Error against run time (docs/accuracy.md): `dembox study dt|kn` on scenarios/accuracy/, one worker
+# (timings comparable only so), one Numba thread a run; NetCDF and PNG in accuracy/, completed runs
+# cached there (a rerun computes nothing; a cached run keeps the times of its first computation).
+ACC := accuracy
+# single bodies cost next to nothing a run: many fractions, to see the error's oscillation with dt
+ACC_FRACTIONS := 0.01,0.015,0.02,0.03,0.05,0.07,0.1,0.15,0.2,0.25,0.3,0.4,0.5
+.PHONY: accuracy-impact accuracy-trajectory accuracy-avalanche accuracy-kn
+
+accuracy-impact: $(STAMP)
+	@mkdir -p $(ACC)
+	$(BIN)/dembox study dt scenarios/accuracy/impact_sphere.toml --dt-fraction $(ACC_FRACTIONS) -o $(ACC)/impact_sphere_dt.nc
+	$(BIN)/dembox study dt scenarios/accuracy/impact_brick.toml --dt-fraction $(ACC_FRACTIONS) -o $(ACC)/impact_brick_dt.nc
+
+accuracy-trajectory: $(STAMP)
+	@mkdir -p $(ACC)
+	$(BIN)/dembox study dt scenarios/accuracy/brick_oblique.toml --dt-fraction 0.005,$(ACC_FRACTIONS) -o $(ACC)/brick_oblique_dt.nc
+
+# the small avalanche at 5 dt, and 5 packing seeds at dt_safety 0.25, 0.5 and 0.05 (the runs are shared)
+ACC_AVALANCHE := $(BIN)/dembox study dt scenarios/accuracy/avalanche.toml --dt-fraction 0.02,0.05,0.1,0.25,0.5 \
+	  --seeds 1,2,3,4,5 --runs $(ACC)/avalanche_dt_runs
+accuracy-avalanche: $(STAMP)
+	@mkdir -p $(ACC)
+	$(ACC_AVALANCHE) --seeds-at 0.25 -o $(ACC)/avalanche_dt.nc
+	$(ACC_AVALANCHE) --seeds-at 0.5 -o $(ACC)/avalanche_dt_seeds_at_0.5.nc
+	$(ACC_AVALANCHE) --seeds-at 0.05 -o $(ACC)/avalanche_dt_seeds_at_0.05.nc
+
+# kn from 1e4 to 1e7 (dt = "auto" follows kn): the sphere's restitution, the avalanche's deposit with
+# 5 packing seeds at each kn (1e5: Table 1)
+ACC_KN := $(BIN)/dembox study kn scenarios/accuracy/avalanche.toml --kn 1e4,1e5,1e6,1e7 --seeds 1,2,3,4,5 \
+	  --runs $(ACC)/avalanche_kn_runs
+accuracy-kn: $(STAMP)
+	@mkdir -p $(ACC)
+	$(BIN)/dembox study kn scenarios/accuracy/impact_sphere.toml --kn 1e4,1e5,1e6,1e7 -o $(ACC)/impact_sphere_kn.nc
+	$(ACC_KN) --seeds-at 1e5 -o $(ACC)/avalanche_kn.nc
+	$(ACC_KN) --seeds-at 1e4 -o $(ACC)/avalanche_kn_seeds_at_1e4.nc
+	$(ACC_KN) --seeds-at 1e6 -o $(ACC)/avalanche_kn_seeds_at_1e6.nc
+	$(ACC_KN) --seeds-at 1e7 -o $(ACC)/avalanche_kn_seeds_at_1e7.nc

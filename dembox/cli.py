@@ -680,3 +680,132 @@ def sweep(sweep_file, output, runs_dir, cache_dir, workers, threads, scheduler, 
     click.echo(table(ds))
     click.echo(f"  runs: {computed} computed, {cached} from the cache ({cache})")
     click.echo(f"-> {out}")
+
+
+# --------------------------------------------------------------------------- accuracy against cost
+@main.group()
+def study():
+    """Error against run time: a scenario at several time steps (dt) or stiffnesses (kn) (docs/accuracy.md)."""
+
+
+def _study_options(fn):
+    """The options both `dembox study dt` and `dembox study kn` take."""
+    opts = [
+        click.option("--measure", type=click.Choice(["restitution", "trajectory", "deposit"]), default=None,
+                     help="What to compare (default: from the scenario: deposit for a fill or several bodies; "
+                          "one body: restitution without gravity, trajectory with it)."),
+        click.option("--reference", default=None,
+                     help="The reference: one of the values, or 'analytic' (restitution: en2; the default "
+                          "where there is one). Default otherwise: the finest dt / the stiffest kn."),
+        click.option("--window", type=float, default=0.1, show_default=True,
+                     help="trajectory: the window after the impact over which the corners are compared (s)."),
+        click.option("--seeds", default=None,
+                     help="deposit: a seed ensemble (simulation.seed, e.g. 1,2,3,4,5) run at one value, "
+                          "its spread set beside the errors."),
+        click.option("--seeds-at", default=None,
+                     help="The value at which the seed ensemble runs (default: the reference's)."),
+        click.option("-o", "--output", type=click.Path(dir_okay=False), default=None,
+                     help="NetCDF file (default: <scenario stem>_study_<dt|kn>.nc; replaced if it exists)."),
+        click.option("--figure", type=click.Path(dir_okay=False), default=None,
+                     help="PNG figure (default: the output's name with .png)."),
+        click.option("--runs", "runs_dir", type=click.Path(file_okay=False), default=None,
+                     help="Directory of the run files (default: <output stem>_runs beside the output)."),
+        click.option("--cache", "cache_dir", type=click.Path(file_okay=False), default=None,
+                     help="Result cache (default: <runs>/cache); a cached run keeps the times of its first "
+                          "computation."),
+        click.option("--workers", type=click.IntRange(min=1), default=None,
+                     help="Workers of the local Dask cluster (default 1: timings are only comparable with "
+                          "one worker)."),
+        click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True,
+                     help="Numba threads of each run."),
+        click.option("--scheduler", default=None, help="Address of an existing Dask scheduler (tcp://host:port)."),
+        click.option("--quiet", "-q", is_flag=True, help="No progress lines."),
+    ]
+    for o in reversed(opts):
+        fn = o(fn)
+    return fn
+
+
+def _run_study(kind, scenario, values, mode, *, measure, reference, window, seeds, seeds_at, output, figure,
+               runs_dir, cache_dir, workers, threads, scheduler, quiet, pair=None):
+    from .accuracy.figures import study_figure
+    from .accuracy.study import StudyError, accuracy_task, collect, payloads, plan_study, table
+    from .analysis.netcdf import write_dataset
+    from .calibration.errors import InputError
+    from .calibration.study import Study
+    from .scenario import ScenarioError
+    if workers is not None and scheduler is not None:
+        _fail("--workers and --scheduler exclude each other")
+    out = Path(output) if output else Path(f"{Path(scenario).stem}_study_{kind}.nc")
+    fig = Path(figure) if figure else out.with_suffix(".png")
+    for opt, p in (("--output", out), ("--figure", fig)):
+        if p.parent and not p.parent.is_dir():
+            _fail(f"{opt}: expected a file in an existing directory, found no directory {p.parent}")
+    if out.resolve() == fig.resolve():
+        _fail(f"--figure: expected a file other than the NetCDF output, found {fig}")
+    runs = Path(runs_dir) if runs_dir else out.with_name(out.stem + "_runs")
+    if runs.exists() and not runs.is_dir():
+        _fail(f"--runs: expected a directory, found a file {runs}")
+    try:
+        plan = plan_study(kind, scenario, values, mode=mode, measure=measure, reference=reference, seeds=seeds,
+                          seeds_at=seeds_at, window=window, pair=pair, runs_dir=runs, threads=threads)
+    except (InputError, ScenarioError) as exc:
+        _fail(str(exc))
+    cache = Path(cache_dir) if cache_dir else runs / "cache"
+    n = len(plan.runs) + len(plan.seed_runs)
+    if not quiet:
+        click.echo(f"dembox study {kind} {scenario}: {len(plan.runs)} runs ({plan.option} "
+                   + ", ".join(f"{v:g}" for v in plan.values) + ")"
+                   + (f" + {len(plan.seed_runs)} seeds" if plan.seed_runs else "")
+                   + f", measure {plan.measure}, reference {plan.reference_text} -> {runs}", err=True)
+    runs.mkdir(parents=True, exist_ok=True)
+    if workers is None and scheduler is None:
+        workers = 1
+    try:
+        with Study(cache, workers=workers, scheduler=scheduler, threads_per_worker=1,
+                   worker_env={"NUMBA_NUM_THREADS": str(threads)}, progress=_study_progress(quiet)) as st:
+            results = st.map(accuracy_task, payloads(plan), label="runs")
+            computed, cached = st.computed, st.cached
+    except Exception as exc:      # a run that failed (its message says why), or the cluster
+        _fail(f"a run of the study failed: {exc}", 3)
+    try:
+        ds = collect(plan, results, workers=workers, command=" ".join(["dembox"] + sys.argv[1:]))
+    except StudyError as exc:
+        _fail(str(exc), exc.exit_code)
+    except ValueError as exc:
+        _fail(f"the study's answers cannot be compared: {exc}")
+    write_dataset(ds, out)
+    study_figure(ds, fig)
+    click.echo(table(ds))
+    click.echo(f"  runs: {computed} computed, {cached} from the cache ({cache}); of {n}")
+    click.echo(f"-> {out}, {fig}")
+
+
+@study.command("dt")
+@click.argument("scenario", type=click.Path(dir_okay=False))
+@click.option("--dt", "dt_list", default=None, help="Time steps in seconds, comma-separated (simulation.dt).")
+@click.option("--dt-fraction", "fraction_list", default=None,
+              help="Fractions of the critical step, comma-separated, e.g. 0.02,0.05,0.1,0.25,0.5 "
+                   "(simulation.dt = \"auto\" with dt_safety).")
+@_study_options
+def study_dt(scenario, dt_list, fraction_list, **kw):
+    """Run SCENARIO at each time step: the error of its answer against the reference, and its wall time."""
+    if (dt_list is None) == (fraction_list is None):
+        _fail("--dt / --dt-fraction: expected exactly one of them, found "
+              + ("both" if dt_list is not None else "neither"))
+    if dt_list is not None:
+        _run_study("dt", scenario, dt_list, "dt", **kw)
+    else:
+        _run_study("dt", scenario, fraction_list, "fraction", **kw)
+
+
+@study.command("kn")
+@click.argument("scenario", type=click.Path(dir_okay=False))
+@click.option("--kn", "kn_list", required=True,
+              help="Normal stiffnesses in N/m, comma-separated, e.g. 1e4,1e5,1e6,1e7 (every kn of the scenario; "
+                   "dt = \"auto\" follows kn).")
+@click.option("--pair", default=None, help="Only this material pair's kn, 'a,b'.")
+@_study_options
+def study_kn(scenario, kn_list, pair, **kw):
+    """Run SCENARIO at each stiffness kn: the error of its answer against the reference, and its wall time."""
+    _run_study("kn", scenario, kn_list, "kn", pair=pair, **kw)
