@@ -249,7 +249,7 @@ def checkpoint_units() -> dict:
     units.update({"contact_" + k: CONTACT_UNITS[k] for k in CONTACT_FIELDS})
     units.update({"feature_type": "1", "feature_index": "1", "feature_index_space": "1", "ref_pos": "m", "ref_quat": "1", "active": "1",
                   "counts": "1", "energy_acc": "J",
-                  "initial_energy": "J", "step": "1", "time": "s", "dt": "s"})
+                  "initial_energy": "J", "energy_guard_min": "J", "step": "1", "time": "s", "dt": "s"})
     units.update(STAGE_CHECKPOINT_UNITS)
     return units
 

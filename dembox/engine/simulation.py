@@ -89,6 +89,10 @@ class Simulation:
         self.dt = model.time_step.dt
         self.skin = model.skin
         self.initial_energy = None
+        # the energy guard: the lowest mechanical energy seen by check_energy since the reference
+        # `initial_energy` was taken (None until the first check; restarts with a new reference)
+        self.mechanical_min = None
+        self._mechanical_min_of = None
         self.active = np.ones(nb, np.int64)   # 0: a support taken out of the scene
         # threads pay off from a few dozen bodies; below, the serial kernels (same results)
         self.parallel = model.nfree >= PARALLEL_MIN_BODIES
@@ -271,27 +275,41 @@ class Simulation:
         return count[:nfree].astype(np.int32)
 
     def check_energy(self, tolerance: float = 0.05) -> None:
-        """Stop the run when the mechanical energy grows beyond what gravity supplied.
+        """Stop the run when the mechanical energy grows: it can only fall.
 
-        With only dissipative contacts, KE + PE + elastic can never exceed its
-        initial value; we allow `tolerance` of the energy scale (initial kinetic
-        and elastic energy, the potential energy released so far and the weight
-        of the bodies times their size) before calling it an instability."""
+        With only dissipative contacts under a fixed gravity, KE + PE + elastic
+        never rises, neither above its initial value nor above any later one.  The
+        growth is measured from the lowest value seen at a check since the
+        reference (the start, or the start of the last stage that changed gravity
+        or the contact law): an instability that sets in after much energy was
+        dissipated (a dropped block at rest, a deposit) is caught as soon as one
+        from rest would be.  We allow `tolerance` of the energy scale (initial
+        kinetic and elastic energy, the potential energy released so far and the
+        weight of the heaviest body times its size: an instability starts with one
+        body, and a sum over the bodies would let one brick of a resting pile of 200
+        jump by 18 cm unnoticed) before calling it an instability."""
         e = self.energies()
         e0 = self.initial_energy
         mech = e["kinetic"] + e["potential"] + e["elastic"]
         mech0 = e0["kinetic"] + e0["potential"] + e0["elastic"]
+        if self._mechanical_min_of is not e0 or self.mechanical_min is None:
+            # a new reference: the lowest value restarts from it
+            self._mechanical_min_of = e0
+            self.mechanical_min = mech0
+        lowest = min(self.mechanical_min, mech0)
         geo = self.model.geometry
         nfree = self.model.nfree
-        size_scale = float(np.sum(geo.mass[:nfree] * np.linalg.norm(self.model.gravity)
-                                  * (geo.core_radius[:nfree] + geo.radius[:nfree])))
+        size_scale = float(np.max(geo.mass[:nfree] * np.linalg.norm(self.model.gravity)
+                                  * (geo.core_radius[:nfree] + geo.radius[:nfree]), initial=0.0))
         scale = (e0["kinetic"] + e0["elastic"] + max(e0["potential"] - e["potential"], 0.0)
                  + size_scale + 1e-300)
-        if mech - mech0 > tolerance * scale:
+        if mech - lowest > tolerance * scale:
+            since = "" if lowest >= mech0 else f" above its lowest value ({mech0 - lowest:.4g} J below the initial one)"
             raise EngineError(
-                f"the mechanical energy grew by {mech - mech0:.4g} J by t = {self.time:.6g} s, "
+                f"the mechanical energy grew by {mech - lowest:.4g} J{since} by t = {self.time:.6g} s, "
                 f"more than {tolerance:.0%} of the {scale:.4g} J the bodies could have gained: "
                 "the run is unstable; lower dt (or use dt = \"auto\") or the stiffness")
+        self.mechanical_min = min(lowest, mech)
 
     # ------------------------------------------------------------------ checkpoints
     def checkpoint(self) -> dict:
@@ -308,6 +326,10 @@ class Simulation:
         out["active"] = self.active.copy()
         out["energy_acc"] = self.energy_acc.copy()
         out["initial_energy"] = np.array([self.initial_energy[k] for k in sorted(self.initial_energy)])
+        e0 = self.initial_energy
+        fresh = self._mechanical_min_of is not e0 or self.mechanical_min is None
+        out["energy_guard_min"] = float(e0["kinetic"] + e0["potential"] + e0["elastic"]) if fresh \
+            else float(self.mechanical_min)
         out["step"] = int(self.counts[0])
         out["time"] = float(self.time)
         out["dt"] = float(self.dt)
@@ -335,5 +357,8 @@ class Simulation:
         self.energy_acc[...] = ckpt["energy_acc"]
         keys = sorted(self.energies())
         self.initial_energy = dict(zip(keys, (float(x) for x in ckpt["initial_energy"])))
+        # the guard's lowest mechanical energy (checkpoints written before it: from the reference)
+        self.mechanical_min = float(ckpt["energy_guard_min"]) if "energy_guard_min" in ckpt else None
+        self._mechanical_min_of = self.initial_energy
         # rotation matrices and world geometry follow from the restored poses
         loop.update_world_geometry(self.model.geometry, st, 0, self.model.nbody)
