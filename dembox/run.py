@@ -371,14 +371,17 @@ def run_scenario(scenario, output: Path | str | None = None, *, resume: bool = F
         if path.exists() and not overwrite:
             raise RunError(f"{path}: the output file exists; pass --overwrite to replace it or --resume to continue it")
         reused = _reuse_packing(scenario, model, sim, runner) if reuse_packings else None
+        overlap_attrs = {}
         if reused is None:
             runner.begin_first()
+            overlap_attrs = _check_initial_overlaps(model, sim, runner)
         groups, units = model_datasets(model)
         attrs = {"total_steps": runner.planned_total(), "dt": sched.dt, "source": str(scenario.source),
                  "stage_names": _string_list(p.name for p in plan),
                  "stage_reasons": "0 duration, 1 rest, 2 max_duration"}
         attrs.update(runner.attrs())
         attrs.update(_initial_fill_attrs(scenario))
+        attrs.update(overlap_attrs)
         if reused is not None:
             attrs["reused_packing"] = reused
             attrs.update(_fill_attrs_from_records(scenario, plan, runner.records))
@@ -403,6 +406,7 @@ def run_scenario(scenario, output: Path | str | None = None, *, resume: bool = F
     runner.progress_shown = not quiet
     wall0 = _time.perf_counter()
     status, message = "complete", ""
+    pending_attrs = {}      # run-file attributes waiting for the next commit
     with _Interrupt() as interrupt:
         try:
             while not runner.finished:
@@ -418,6 +422,7 @@ def run_scenario(scenario, output: Path | str | None = None, *, resume: bool = F
                 # the resumed run goes on from that step to the next snapshot)
                 while sim.step < target and interrupt.requested is None:
                     sim.advance(min(target - sim.step, slice_steps))
+                pending_attrs.update(_report_left_domain(model, sim, runner) or {})
                 reason = runner.check_end()
                 on_snapshot = sim.step % sched.snapshot_steps == 0 or reason is not None
                 if on_snapshot:
@@ -432,6 +437,9 @@ def run_scenario(scenario, output: Path | str | None = None, *, resume: bool = F
                     stop_after_steps is not None and sim.step >= stop_after_steps)
                 done = runner.finished
                 if sim.step % sched.checkpoint_steps == 0 or reason is not None or done or stopping:
+                    if pending_attrs:
+                        attrs = dict(pending_attrs, **(attrs or {}))
+                        pending_attrs = {}
                     store.commit(rows.take(specs), checkpoint(), ckpt_units,
                                  status="complete" if done else ("interrupted" if stopping else "running"),
                                  attrs=attrs)
@@ -448,10 +456,47 @@ def run_scenario(scenario, output: Path | str | None = None, *, resume: bool = F
                            exit_code=3) from exc
     progress.update(sim.step, force=True)
     progress.close()
+    gone = sim.left_domain
+    if gone.size:
+        runner.notice(f"warning: {gone.size} of the {model.nfree} free bodies left the domain during the run "
+                      f"and flew freely from then on (run-file attributes bodies_left_domain, "
+                      f"bodies_left_domain_names; docs/physics.md)")
     if status == "complete":
         store.finish("complete", attrs={"wall_time_last_session": _time.perf_counter() - wall0})
     return RunResult(path=path, status=status, steps=sim.step, time=sim.time,
                      wall=_time.perf_counter() - wall0, message=message)
+
+
+def _check_initial_overlaps(model, sim, runner) -> dict:
+    """Refuse cores that intersect at the start (RunError, exit status 2, before the run
+    file is made); report shallow overlaps (dembox/overlaps.py).  Returns run-file attributes."""
+    from .overlaps import SHALLOW_REPORT, initial_overlaps, intersection_message, shallow_message
+    rep = initial_overlaps(sim)
+    if rep.intersecting:
+        raise RunError(intersection_message(model, rep))
+    if rep.shallow_max_ratio <= SHALLOW_REPORT:
+        return {}
+    runner.notice(shallow_message(model, rep))
+    return {"initial_overlap_count": rep.shallow_count, "initial_overlap_max": rep.shallow_max,
+            "initial_overlap_energy": rep.shallow_energy}
+
+
+def _report_left_domain(model, sim, runner) -> dict | None:
+    """A notice for the free bodies found out of the domain since the last look
+    (Simulation.mark_left_domain); the run-file attributes that count them (None: no news)."""
+    from .overlaps import body_label
+    news = sim.take_left_domain()
+    if not news:
+        return None
+    shown = ", ".join(f"{body_label(model, b)} at t = {t:.6g} s" for b, t in news[:5])
+    more = f" and {len(news) - 5} more" if len(news) > 5 else ""
+    gone = sim.left_domain
+    runner.notice(f"warning: left the domain: {shown}{more} (beyond every support by more than "
+                  f"{sim.left_domain_margin():.3g} m and moving away: under gravity, below the lowest support "
+                  f"and falling); no contact from now on, free flight; {gone.size} of the {model.nfree} "
+                  "free bodies out of the domain (docs/physics.md)")
+    return {"bodies_left_domain": int(gone.size),
+            "bodies_left_domain_names": _string_list(model.body_names[b] for b in gone)}
 
 
 def _fill_attr_values(prefix: str, m: dict) -> dict:

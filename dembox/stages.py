@@ -113,8 +113,9 @@ def plan_stages(scenario, model, allow_unstable_dt: bool | None = None) -> list[
 
 
 def kinetic_energy(sim) -> float:
-    e = sim.energies()
-    return float(e["kinetic_translational"] + e["kinetic_rotational"])
+    """Kinetic energy of the free bodies, those that left the domain excepted (they fall
+    for ever: Simulation.mark_left_domain)."""
+    return sim.kinetic_energy_in_domain()
 
 
 class StageRunner:

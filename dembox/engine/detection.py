@@ -177,7 +177,9 @@ def closest_listed_feature_body(px, py, pz, b, feat_type, feat_index, start, sto
     One pass over the candidates keeps the best face (plane distance, the point
     projecting inside it) and the best edge interior or vertex (squared
     distance); a face wins ties against edges and vertices, an edge against a
-    vertex.  Only the winner's closest point and normal are then computed.
+    vertex.  Only the winner's closest point and normal are then computed.  The last
+    value returned is the largest signed plane distance of the listed faces (-inf when
+    none is listed): below 0, p is behind every listed face (see loop.vertex_group_contact).
     (Written as a single loop with little state on purpose: the three-loop
     version compiled to code about seven times slower.)"""
     bv = geo.shape_vertices
@@ -187,11 +189,14 @@ def closest_listed_feature_body(px, py, pz, b, feat_type, feat_index, start, sto
     best_other2 = math.inf
     other = -1
     other_type = FEATURE_NONE
+    max_plane = -math.inf
     for k in range(start, stop):
         t = feat_type[k]
         i = feat_index[k]
         if t == FEATURE_FACE:
             d = px * bn[i, 0] + py * bn[i, 1] + pz * bn[i, 2] - geo.shape_face_offset[i]
+            if d > max_plane:
+                max_plane = d
             if d >= 0.0 and d < best_face:
                 inside = True
                 for e in range(geo.shape_face_poly[i], geo.shape_face_poly[i + 1]):
@@ -252,7 +257,39 @@ def closest_listed_feature_body(px, py, pz, b, feat_type, feat_index, start, sto
             cx, cy, cz = bv[other, 0], bv[other, 1], bv[other, 2]
         inv = 1.0 / best_other
         nx, ny, nz = (px - cx) * inv, (py - cy) * inv, (pz - cz) * inv
-    return ftype, feat, dist, cx, cy, cz, nx, ny, nz
+    return ftype, feat, dist, cx, cy, cz, nx, ny, nz, max_plane
+
+
+@njit(cache=True, _nrt=False, inline='always')
+def deep_listed_face(px, py, pz, ox, oy, oz, aligned, need_inside, feat_type, feat_index, start, stop, geo):
+    """The face of a deep contact (the point p has gone through the surface of b's core):
+    among the listed faces whose outward normal n has n . o >= aligned (o: the unit
+    direction of the contact before, in b's own frame) and, with need_inside, onto which p
+    projects inside the polygon, the one whose plane p is least behind.
+
+    Returns (face, d): the shape-table face and p's plane distance d < 0 (overlap
+    r_i + r_j - d > r_i + r_j); (-1, -inf) when p is behind no such face."""
+    bn = geo.shape_normals
+    best = -math.inf
+    face = -1
+    for k in range(start, stop):
+        if feat_type[k] != FEATURE_FACE:
+            continue
+        i = feat_index[k]
+        if bn[i, 0] * ox + bn[i, 1] * oy + bn[i, 2] * oz < aligned:
+            continue
+        d = px * bn[i, 0] + py * bn[i, 1] + pz * bn[i, 2] - geo.shape_face_offset[i]
+        if d < 0.0 and d > best:
+            inside = True
+            if need_inside:
+                for e in range(geo.shape_face_poly[i], geo.shape_face_poly[i + 1]):
+                    if (px * geo.shape_face_edge_normal[e, 0] + py * geo.shape_face_edge_normal[e, 1]
+                            + pz * geo.shape_face_edge_normal[e, 2]) < geo.shape_face_edge_offset[e]:
+                        inside = False
+            if inside:
+                best = d
+                face = i
+    return face, best
 
 
 @njit(cache=True, inline="always", _nrt=False)

@@ -27,14 +27,19 @@ import numpy as np
 from numba import njit, prange
 
 from .contact_law import normal_elastic_energy, normal_force
-from .detection import (FEATURE_NONE, FEATURE_VERTEX, KIND_EDGE_EDGE, KIND_NONE, SIDE_EDGE_EDGE,
-                        SIDE_VERTEX_OF_I, closest_listed_feature_body, edge_edge_contact,
-                        listed_features_distance_bound, segment_distance, vertex_kind)
+from .detection import (FEATURE_FACE, FEATURE_NONE, FEATURE_VERTEX, KIND_EDGE_EDGE, KIND_NONE,
+                        SIDE_EDGE_EDGE, SIDE_VERTEX_OF_I, closest_listed_feature_body, deep_listed_face,
+                        edge_edge_contact, listed_features_distance_bound, segment_distance, vertex_kind)
 from .geometry import quat_multiply, quat_to_matrix_into
 
 STATUS_OK = 0
 STATUS_REBUILD = 1
 STATUS_NONFINITE = 2
+STATUS_LOST_CONTACT = 3     # a deep contact could not be followed (vertex_group_contact)
+
+# per-body flags (nonzero stops the run)
+FLAG_NONFINITE = 1
+FLAG_LOST = 2
 
 # global energy accumulator slots (J), fed by the contact groups that disappear at rebuilds
 E_DISS_NORMAL_BB = 0
@@ -203,15 +208,27 @@ def _open_group(c, g, law, geo):
 
 @njit(cache=True, _nrt=False, inline='always')
 def edge_group_contact(c, g, geo, wv, moved_sum):
-    """Edge-edge group g now: (kind, overlap, point, normal, gap), kind 0 when apart.
+    """Edge-edge group g now: (kind, overlap, point, normal, gap, lost), kind 0 when apart.
 
     gap: when apart, a lower bound on the distance between the two swept edges
     (segment distance minus the radii) if it exceeds moved_sum, else -inf (not worth
-    computing: the group cannot be skipped); -inf when touching."""
+    computing: the group cannot be skipped); -inf when touching.
+
+    Deep contacts (docs/physics.md): when the edges were touching and their closest
+    points now lie on the other side of each other (the direction from eb to ea opposes
+    the previous normal), the edges have passed through each other: the contact goes
+    on with the previous side, overlap r_i + r_j + distance.  lost: a contact deeper
+    than r_i + r_j opened (its closest points left the edges' interiors)."""
     ri = geo.radius[c.body_i[g]]
     rj = geo.radius[c.body_j[g]]
     rsum = ri + rj
     ok, dist, ax, ay, az, bx, by, bz = edge_edge_contact(c.vertex[g], c.other[g], geo, wv)
+    if ok and c.kind[g] != KIND_NONE and ((ax - bx) * c.normal[g, 0] + (ay - by) * c.normal[g, 1]
+                                          + (az - bz) * c.normal[g, 2]) < 0.0:
+        nx, ny, nz = (bx - ax) / dist, (by - ay) / dist, (bz - az) / dist
+        return (KIND_EDGE_EDGE, rsum + dist,
+                0.5 * ((ax - ri * nx) + (bx + rj * nx)), 0.5 * ((ay - ri * ny) + (by + rj * ny)),
+                0.5 * ((az - ri * nz) + (bz + rj * nz)), nx, ny, nz, -math.inf, False)
     if not ok or dist >= rsum:
         if ok:
             gap = dist - rsum        # interior closest points: the segment distance itself
@@ -219,11 +236,12 @@ def edge_group_contact(c, g, geo, wv, moved_sum):
             gap = segment_distance(c.vertex[g], c.other[g], geo, wv) - rsum
         if gap <= moved_sum:
             gap = -math.inf
-        return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, gap
+        lost = c.kind[g] != KIND_NONE and c.overlap[g] > rsum
+        return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, gap, lost
     nx, ny, nz = (ax - bx) / dist, (ay - by) / dist, (az - bz) / dist
     return (KIND_EDGE_EDGE, rsum - dist,
             0.5 * ((ax - ri * nx) + (bx + rj * nx)), 0.5 * ((ay - ri * ny) + (by + rj * ny)),
-            0.5 * ((az - ri * nz) + (bz + rj * nz)), nx, ny, nz, -math.inf)
+            0.5 * ((az - ri * nz) + (bz + rj * nz)), nx, ny, nz, -math.inf, False)
 
 
 @njit(cache=True, inline="always", _nrt=False)
@@ -238,13 +256,37 @@ def _in_vertex_region(v, px, py, pz, geo, wv):
     return True
 
 
+#: deep contacts: the faces that may carry on a contact are those whose normal is within
+#: 60 degrees of the contact's previous normal (cos 60 = 0.5; see vertex_group_contact)
+DEEP_ALIGNED = 0.5
+
+
 @njit(cache=True, _nrt=False, inline='always')
 def vertex_group_contact(c, feats, g, geo, wv, wn, pos, rot, moved_sum):
-    """Vertex group g now: (kind, overlap, point, normal, gap), kind 0 when apart.
+    """Vertex group g now: (kind, overlap, point, normal, gap, lost), kind 0 when apart.
 
     gap: when apart, a lower bound on the distance from the swept vertex to the listed
     features (listed_features_distance_bound minus the radii) if the closest feature's
-    distance leaves room for it to exceed moved_sum, else -inf; -inf when touching."""
+    distance leaves room for it to exceed moved_sum, else -inf; -inf when touching.
+
+    Deep contacts (the vertex has gone through the surface of the other core; docs/physics.md):
+    * the group was touching and now the closest listed feature is out of reach, or the
+      direction from it to the vertex opposes the previous normal (the vertex crossed
+      it: a thin plate's mid-plane, an edge), or the vertex is inside the other (closed)
+      core: the contact goes on with the listed face, within 60 degrees of the previous
+      normal, whose plane the vertex is least behind (for an open core such as a
+      rectangle, a face the vertex projects into): overlap r_i + r_j - d, d < 0 the
+      plane distance.  None found: the contact opens, and lost is True when it had to
+      go on (the vertex crossed a feature or is inside, or the overlap was beyond
+      r_i + r_j): the model cannot follow it;
+    * a new contact (no history) of a vertex inside the other closed core, reported by
+      an edge or vertex within reach: the listed face whose plane it is least behind.
+    A vertex is inside a closed core when some listed edge or vertex is within reach and
+    it is behind every listed face (with the lists' guarantee, a vertex outside within
+    r_i + r_j of the core is in front of a listed face).  Apart groups (the skipped
+    ones included) report no contact unless a listed feature is within r_i + r_j, as
+    before, so the gap bounds of the skipping stay valid; touching groups are never
+    skipped."""
     i = c.body_i[g]
     j = c.body_j[g]
     ri = geo.radius[i]
@@ -262,17 +304,53 @@ def vertex_group_contact(c, feats, g, geo, wv, wn, pos, rot, moved_sum):
     bx = r00 * dx + r10 * dy + r20 * dz
     by = r01 * dx + r11 * dy + r21 * dz
     bz = r02 * dx + r12 * dy + r22 * dz
-    ftype, feat, dist, cbx, cby, cbz, nbx, nby, nbz = closest_listed_feature_body(
+    ftype, feat, dist, cbx, cby, cbz, nbx, nby, nbz, max_plane = closest_listed_feature_body(
         bx, by, bz, other, feats.ftype, feats.findex, c.feat_start[g], c.feat_stop[g], geo)
-    if ftype == FEATURE_NONE or dist >= rsum:
+    touching = c.kind[g] != KIND_NONE
+    # the previous direction from the other core to the vertex (world)
+    sgn = 1.0 if side == SIDE_VERTEX_OF_I else -1.0
+    ox, oy, oz = sgn * c.normal[g, 0], sgn * c.normal[g, 1], sgn * c.normal[g, 2]
+    found = ftype != FEATURE_NONE and dist < rsum
+    inside = (found and ftype != FEATURE_FACE and geo.body_closed[other]
+              and max_plane < 0.0 and max_plane > -math.inf)
+    deep = inside or (touching and not found)
+    if not deep:
+        nx = r00 * nbx + r01 * nby + r02 * nbz
+        ny = r10 * nbx + r11 * nby + r12 * nbz
+        nz = r20 * nbx + r21 * nby + r22 * nbz
+        deep = touching and nx * ox + ny * oy + nz * oz <= 0.0      # crossed the feature
+    if deep:
+        if touching:
+            # the previous direction in the other body's frame
+            obx = r00 * ox + r10 * oy + r20 * oz
+            oby = r01 * ox + r11 * oy + r21 * oz
+            obz = r02 * ox + r12 * oy + r22 * oz
+            face, d = deep_listed_face(bx, by, bz, obx, oby, obz, DEEP_ALIGNED, not geo.body_closed[other],
+                                       feats.ftype, feats.findex, c.feat_start[g], c.feat_stop[g], geo)
+        else:
+            face, d = deep_listed_face(bx, by, bz, 0.0, 0.0, 0.0, -math.inf, False,
+                                       feats.ftype, feats.findex, c.feat_start[g], c.feat_stop[g], geo)
+        if face < 0:
+            if found:
+                # crossed a feature or inside, with no face to carry on: the model cannot follow
+                return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -math.inf, touching
+            return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, _vertex_gap(
+                bx, by, bz, feats, c.feat_start[g], c.feat_stop[g], geo, dist, rsum,
+                moved_sum), touching and c.overlap[g] > rsum
+        bn = geo.shape_normals
+        ftype = FEATURE_FACE
+        dist = d
+        nbx, nby, nbz = bn[face, 0], bn[face, 1], bn[face, 2]
+        cbx, cby, cbz = bx - d * nbx, by - d * nby, bz - d * nbz
+        nx = r00 * nbx + r01 * nby + r02 * nbz
+        ny = r10 * nbx + r11 * nby + r12 * nbz
+        nz = r20 * nbx + r21 * nby + r22 * nbz
+    elif not found:
         return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, _vertex_gap(
-            bx, by, bz, feats, c.feat_start[g], c.feat_stop[g], geo, dist, rsum, moved_sum)
+            bx, by, bz, feats, c.feat_start[g], c.feat_stop[g], geo, dist, rsum, moved_sum), False
     cx = pos[other, 0] + r00 * cbx + r01 * cby + r02 * cbz
     cy = pos[other, 1] + r10 * cbx + r11 * cby + r12 * cbz
     cz = pos[other, 2] + r20 * cbx + r21 * cby + r22 * cbz
-    nx = r00 * nbx + r01 * nby + r02 * nbz
-    ny = r10 * nbx + r11 * nby + r12 * nbz
-    nz = r20 * nbx + r21 * nby + r22 * nbz
     if ftype == FEATURE_VERTEX:
         # vertex-vertex is counted once (from the vertex of i), and only between
         # vertices that are each other's closest feature (feat: a shape-table vertex)
@@ -280,17 +358,17 @@ def vertex_group_contact(c, feats, g, geo, wv, wn, pos, rot, moved_sum):
         if side != SIDE_VERTEX_OF_I or not _in_vertex_region(v, wv[w, 0], wv[w, 1], wv[w, 2],
                                                              geo, wv):
             # within reach but counted elsewhere: never skipped
-            return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -math.inf
+            return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -math.inf, False
     kind = vertex_kind(ftype)
     if side == SIDE_VERTEX_OF_I:
         # n from j's core to the vertex of i
         return (kind, rsum - dist, 0.5 * ((px - ri * nx) + (cx + rj * nx)),
                 0.5 * ((py - ri * ny) + (cy + rj * ny)), 0.5 * ((pz - ri * nz) + (cz + rj * nz)),
-                nx, ny, nz, -math.inf)
+                nx, ny, nz, -math.inf, False)
     # vertex of j: n points from i's core to it; the contact normal (j -> i) is -n
     return (kind, rsum - dist, 0.5 * ((cx + ri * nx) + (px - rj * nx)),
             0.5 * ((cy + ri * ny) + (py - rj * ny)), 0.5 * ((cz + ri * nz) + (pz - rj * nz)),
-            -nx, -ny, -nz, -math.inf)
+            -nx, -ny, -nz, -math.inf, False)
 
 
 @njit(cache=True, _nrt=False, inline='always')
@@ -305,25 +383,27 @@ def _vertex_gap(bx, by, bz, feats, start, stop, geo, dist, rsum, moved_sum):
 
 
 @njit(cache=True, _nrt=False)
-def _evaluate_range(geo, law, st, c, feats, dt, moved, skip, start, stop):
+def _evaluate_range(geo, law, st, c, feats, dt, moved, skip, flags, start, stop):
     for g in range(start, stop):
-        _evaluate_group(geo, law, st, c, feats, dt, moved, skip, g)
+        _evaluate_group(geo, law, st, c, feats, dt, moved, skip, flags, g)
 
 
 @njit(cache=True, parallel=True, _nrt=False)
-def evaluate_contacts(geo, law, st, c, feats, dt, moved, skip, parallel):
+def evaluate_contacts(geo, law, st, c, feats, dt, moved, skip, flags, parallel):
     """Contact geometry and forces of every group (Eqs. 1-4), history updated in place.
 
     moved[b]: bound on how far any core point of free body b is from where it was at the
     last rebuild (displacement_since_rebuild, for the positions of this evaluation).
     skip: leave out the groups proven apart (see _evaluate_group); False evaluates every
-    group, with the same result."""
+    group, with the same result.
+    flags[i] = FLAG_LOST for the free body i of a group whose deep contact could not be
+    followed (vertex_group_contact); other entries are left as they are."""
     n = c.body_i.shape[0]
     if parallel:
         for k in prange(n_chunks(n)):
-            _evaluate_range(geo, law, st, c, feats, dt, moved, skip, k * CHUNK, min(n, (k + 1) * CHUNK))
+            _evaluate_range(geo, law, st, c, feats, dt, moved, skip, flags, k * CHUNK, min(n, (k + 1) * CHUNK))
     else:
-        _evaluate_range(geo, law, st, c, feats, dt, moved, skip, 0, n)
+        _evaluate_range(geo, law, st, c, feats, dt, moved, skip, flags, 0, n)
 
 
 @njit(cache=True, _nrt=False, inline='always')
@@ -334,7 +414,7 @@ def _moved_sum(geo, c, moved, g):
 
 
 @njit(cache=True, _nrt=False, inline='always')
-def _evaluate_group(geo, law, st, c, feats, dt, moved, skip, g):
+def _evaluate_group(geo, law, st, c, feats, dt, moved, skip, flags, g):
     # Skipping apart groups.  D_b(t) = moved[b] bounds how far any core point of b is at t
     # from where it was at the rebuild, so between two evaluations at s and t it has moved
     # at most D_b(s) + D_b(t).  When the group was apart at s with gap(s) (a lower bound on
@@ -347,11 +427,14 @@ def _evaluate_group(geo, law, st, c, feats, dt, moved, skip, g):
             return
     moved_sum = _moved_sum(geo, c, moved, g) if skip else math.inf
     if c.side[g] == SIDE_EDGE_EDGE:
-        kind, h, px, py, pz, nx, ny, nz, gap = edge_group_contact(c, g, geo, st.world_vertices, moved_sum)
+        kind, h, px, py, pz, nx, ny, nz, gap, lost = edge_group_contact(c, g, geo, st.world_vertices,
+                                                                        moved_sum)
     else:
-        kind, h, px, py, pz, nx, ny, nz, gap = vertex_group_contact(c, feats, g, geo, st.world_vertices,
-                                                                    st.world_normals, st.pos, st.rot,
-                                                                    moved_sum)
+        kind, h, px, py, pz, nx, ny, nz, gap, lost = vertex_group_contact(c, feats, g, geo, st.world_vertices,
+                                                                          st.world_normals, st.pos, st.rot,
+                                                                          moved_sum)
+    if lost:
+        flags[c.body_i[g]] = FLAG_LOST      # the same value from any thread
     if kind == KIND_NONE:
         if c.kind[g] != KIND_NONE or c.fn[g] != 0.0:
             _open_group(c, g, law, geo)
@@ -484,7 +567,8 @@ def _kick_range(geo, st, gravity, dt, half, flags, start, stop):
 
 @njit(cache=True, parallel=True, _nrt=False)
 def kick(geo, st, gravity, dt, half, flags, parallel):
-    """Step 5 (half=True), or the start-up evaluation (half=False); flags[b] = 1 if not finite."""
+    """Step 5 (half=True), or the start-up evaluation (half=False); flags[b] = FLAG_NONFINITE if
+    not finite (a flag set before is kept: flags only ever stop a run)."""
     n = geo.nfree
     if parallel:
         for k in prange(n_chunks(n)):
@@ -511,7 +595,8 @@ def _kick_body(geo, st, gravity, dt, half, flags, b):
     for k in range(3):
         ok = ok and math.isfinite(st.pos[b, k]) and math.isfinite(st.vel[b, k]) \
             and math.isfinite(st.angvel[b, k])
-    flags[b] = 0 if ok else 1
+    if not ok:
+        flags[b] = FLAG_NONFINITE
 
 
 @njit(cache=True, _nrt=False)
@@ -567,7 +652,7 @@ def _displacement_body(geo, st, ref_pos, ref_quat, dt, b):
 
 @njit(cache=True, _nrt=False)
 def advance(geo, law, st, c, feats, body_start, body_groups, ref_pos, ref_quat, gravity, dt, skin,
-            n_steps, counts, flags, moved, skip, parallel):
+            n_steps, counts, flags, moved, skip, active, parallel):
     """Run up to n_steps steps; counts[0] is the step counter.
 
     parallel: run the kernels on all threads (worth it from a few dozen bodies;
@@ -577,23 +662,25 @@ def advance(geo, law, st, c, feats, body_start, body_groups, ref_pos, ref_quat, 
     Returns (status, steps_done): STATUS_REBUILD after a step when the next
     drift would take some body more than skin / 2 from where it was at the last
     rebuild (the caller rebuilds the lists and calls again); STATUS_NONFINITE
-    when a value is not finite.
+    when a value is not finite; STATUS_LOST_CONTACT when a deep contact could not be
+    followed (flags say which bodies).
 
     moved must hold displacement_since_rebuild for the state given (kick_and_check keeps it
-    up to date from step to step); skip: see evaluate_contacts."""
+    up to date from step to step); skip: see evaluate_contacts.  Free bodies with
+    active[b] = 0 (they left the domain, touch nothing) trigger no rebuild."""
     nfree = geo.nfree
     limit = 0.5 * skin
     for s in range(n_steps):
         drift(geo, st, dt, parallel)
-        evaluate_contacts(geo, law, st, c, feats, dt, moved, skip, parallel)
+        evaluate_contacts(geo, law, st, c, feats, dt, moved, skip, flags, parallel)
         accumulate_forces(geo, st, c, body_start, body_groups, parallel)
         kick_and_check(geo, st, gravity, dt, flags, ref_pos, ref_quat, moved, parallel)
         counts[0] += 1
         for b in range(nfree):
             if flags[b] != 0:
-                return STATUS_NONFINITE, s + 1
+                return STATUS_NONFINITE if flags[b] == FLAG_NONFINITE else STATUS_LOST_CONTACT, s + 1
         for b in range(nfree):
-            if moved[b] > limit:
+            if moved[b] > limit and active[b] != 0:
                 return STATUS_REBUILD, s + 1
     return STATUS_OK, n_steps
 
@@ -602,6 +689,6 @@ def advance(geo, law, st, c, feats, body_start, body_groups, ref_pos, ref_quat, 
 def initial_forces(geo, law, st, c, feats, body_start, body_groups, gravity, flags, moved, parallel):
     """Contacts, forces and accelerations at t = 0 (contacts start with no history; every
     group evaluated)."""
-    evaluate_contacts(geo, law, st, c, feats, 0.0, moved, False, parallel)
+    evaluate_contacts(geo, law, st, c, feats, 0.0, moved, False, flags, parallel)
     accumulate_forces(geo, st, c, body_start, body_groups, parallel)
     kick(geo, st, gravity, 0.0, False, flags, parallel)

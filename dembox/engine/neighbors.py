@@ -212,6 +212,10 @@ def _pairs_range(geo, pos, wv, wn, rot, box_c, box_h, use_boxes, skin, active, r
     for i in range(start, stop):
         base = offsets[i] if write else 0
         n = 0
+        if active[i] == 0:          # a free body that left the domain: paired with nothing
+            if not write:
+                counts[i] = 0
+            continue
         if nfree > 1:
             n = _free_pairs_of(i, geo, pos, rot, box_c, box_h, use_boxes, reach, skin, cells, order,
                                sorted_keys, write, base, pair_i, pair_j)
@@ -246,18 +250,26 @@ def shape_boxes(geo):
 def body_pairs(geo, pos, wv, wn, skin, active, rot=None):
     """Sorted (i, j) pairs, i < j, of bodies that may touch before the next rebuild.
 
-    active[b] = 0 takes body b out of the scene (a support removed by a stage).
+    active[b] = 0 takes body b out of the scene (a support removed by a stage, a free
+    body that left the domain: Simulation.mark_left_domain); such free bodies are not
+    put in cells.
     With rot (the bodies' rotation matrices), free pairs whose bounding spheres
     are close are also tested with their oriented core boxes, which drops most
     of the false neighbours of elongated bodies."""
     nfree = int(geo.nfree)
     reach = np.ascontiguousarray(geo.core_radius + geo.radius)
     cell = 2.0 * float(np.max(reach[:nfree], initial=0.0)) + skin
-    cells = np.floor(pos[:nfree] / cell).astype(np.int64)
+    inside = active[:nfree] != 0
+    # bodies that left the domain may be far away: no cell (their cell numbers are not used)
+    cells = np.floor(np.where(inside[:, None], pos[:nfree], 0.0) / cell).astype(np.int64)
     keys = ((((cells[:, 0] + CELL_OFFSET) & CELL_MASK) << (2 * CELL_BITS))
             | (((cells[:, 1] + CELL_OFFSET) & CELL_MASK) << CELL_BITS)
             | ((cells[:, 2] + CELL_OFFSET) & CELL_MASK))
-    order = np.argsort(keys, kind="stable")
+    if np.all(inside):
+        order = np.argsort(keys, kind="stable")
+    else:
+        kept = np.flatnonzero(inside)
+        order = kept[np.argsort(keys[kept], kind="stable")]
     sorted_keys = np.ascontiguousarray(keys[order])
     counts = np.zeros(nfree, np.int64)
     empty = np.empty(0, np.int64)
@@ -645,13 +657,19 @@ def transfer_history(old, n_old, new, law, geo, energy):
 
     Both lists are sorted by (i, j, key).  The cumulative dissipation of the
     groups that disappear moves to the global accumulators (elastic energy a
-    dropped group still held, if any, counts as dissipated)."""
+    dropped group still held, if any, counts as dissipated).
+
+    Returns how many of the dropped groups were touching with an overlap beyond
+    r_i + r_j: deep contacts whose features left the lists (a touching contact of
+    overlap below r_i + r_j always keeps its group; a support taken out of the scene
+    drops its contacts too)."""
+    lost = 0
     p = 0
     n_new = new.body_i.shape[0]
     for c in range(n_new):
         while p < n_old and _less(old.body_i[p], old.body_j[p], old.key[p],
                                   new.body_i[c], new.body_j[c], new.key[c]):
-            _retire(old, p, law, geo, energy)
+            lost += _retire(old, p, law, geo, energy)
             p += 1
         if (p < n_old and old.body_i[p] == new.body_i[c] and old.body_j[p] == new.body_j[c]
                 and old.key[p] == new.key[c]):
@@ -667,8 +685,9 @@ def transfer_history(old, n_old, new, law, geo, energy):
                 new.force[c, k] = old.force[p, k]
             p += 1
     while p < n_old:
-        _retire(old, p, law, geo, energy)
+        lost += _retire(old, p, law, geo, energy)
         p += 1
+    return lost
 
 
 @njit(cache=True, _nrt=False)
@@ -676,7 +695,10 @@ def _retire(old, p, law, geo, energy):
     support = old.body_j[p] >= geo.nfree
     dn = old.diss_normal[p]
     dt = old.diss_friction[p]
+    deep = 0
     if old.kind[p] != 0:
+        if old.overlap[p] > geo.radius[old.body_i[p]] + geo.radius[old.body_j[p]]:
+            deep = 1
         mi = geo.material[old.body_i[p]]
         mj = geo.material[old.body_j[p]]
         dn += 0.5 * law.en2[mi, mj] * law.kn[mi, mj] * old.overlap[p] ** 2
@@ -689,3 +711,4 @@ def _retire(old, p, law, geo, energy):
     else:
         energy[0] += dn
         energy[2] += dt
+    return deep

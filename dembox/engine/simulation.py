@@ -93,7 +93,11 @@ class Simulation:
         # `initial_energy` was taken (None until the first check; restarts with a new reference)
         self.mechanical_min = None
         self._mechanical_min_of = None
-        self.active = np.ones(nb, np.int64)   # 0: a support taken out of the scene
+        # 0: a support taken out of the scene, or a free body that left the domain
+        self.active = np.ones(nb, np.int64)
+        #: (body, time) of the free bodies found out of the domain since the last call of
+        #: take_left_domain (the runner reports them)
+        self.newly_left = []
         # threads pay off from a few dozen bodies; below, the serial kernels (same results)
         self.parallel = model.nfree >= PARALLEL_MIN_BODIES
         self.law = model.law
@@ -107,7 +111,7 @@ class Simulation:
             if name not in index:
                 raise KeyError(name)
             self.active[index[name]] = 0
-        self.rebuild()
+        self.rebuild(removing_supports=True)
         loop.initial_forces(self.model.geometry, self.law, self.state, self.contacts_, self.features,
                             self.body_start, self.body_groups, self.model.gravity, self.flags, self.moved, self.parallel)
 
@@ -128,10 +132,15 @@ class Simulation:
     def time(self) -> float:
         return self.step * self.dt
 
-    def rebuild(self) -> None:
-        """New Verlet lists at the current positions; history carried over by identity."""
+    def rebuild(self, removing_supports: bool = False) -> None:
+        """New Verlet lists at the current positions; history carried over by identity.
+
+        Raises EngineError when a contact deeper than r_i + r_j loses its group (its
+        features left the candidate lists: the model cannot follow it), except while
+        supports are being removed (their contacts open at once)."""
         geo = self.model.geometry
         st = self.state
+        self.mark_left_domain()
         pair_i, pair_j = neighbors.body_pairs(geo, st.pos, st.world_vertices, st.world_normals, self.skin,
                                               self.active, st.rot)
         (g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type,
@@ -143,13 +152,20 @@ class Simulation:
                           ("feat_stop", g_fe)):
             getattr(new, name)[:] = arr
         old = self.contacts_
-        neighbors.transfer_history(old, old.body_i.shape[0], new, self.law, geo, self.energy_acc)
+        rsum_old = geo.radius[old.body_i] + geo.radius[old.body_j]
+        deep_old = (old.kind != 0) & (old.overlap > rsum_old)
+        lost = neighbors.transfer_history(old, old.body_i.shape[0], new, self.law, geo, self.energy_acc)
         self.contacts_ = new
         self.features = Features(ftype=f_type, findex=f_index)
         self.body_start, self.body_groups = neighbors.body_group_lists(self.model.nbody, g_i, g_j)
         self.ref_pos[...] = st.pos
         self.ref_quat[...] = st.quat
         self.counts[1] += 1
+        if lost and not removing_supports:
+            ratio = float(np.max(old.overlap[deep_old] / rsum_old[deep_old]))
+            raise EngineError(self._deep_message(
+                f"{lost} contact(s) deeper than the sum of the radii lost their candidate features at a "
+                f"list rebuild (the deepest {ratio:.2f} x the sum of the radii)", np.unique(old.body_i[deep_old])))
 
     def initialise(self) -> None:
         geo = self.model.geometry
@@ -167,10 +183,24 @@ class Simulation:
         self.initial_energy = self.energies()
 
     def _check_flags(self) -> None:
-        if np.any(self.flags[: self.model.nfree]):
+        flags = self.flags[: self.model.nfree]
+        if np.any(flags == loop.FLAG_NONFINITE):
             raise EngineError(
                 f"non-finite position or velocity at step {self.step} (t = {self.time:.6g} s): "
                 "the time step is too large for the stiffness, or bodies overlap deeply")
+        if np.any(flags == loop.FLAG_LOST):
+            raise EngineError(self._deep_message(
+                "a contact could not be followed (a vertex went through the other core's surface with no "
+                "face left to carry the contact on)", np.flatnonzero(flags == loop.FLAG_LOST)))
+
+    def _deep_message(self, what: str, bodies) -> str:
+        names = self.model.body_names
+        shown = ", ".join(f"{int(b)} ({names[int(b)] or 'unnamed'})" for b in list(bodies)[:5])
+        more = f" and {len(bodies) - 5} more" if len(bodies) > 5 else ""
+        return (f"step {self.step} (t = {self.time:.6g} s): {what}; bodies {shown}{more}. The cores "
+                "interpenetrated deeper than the contact lists can follow (beyond about twice the sum of the "
+                "radii): the impact is too violent for this stiffness; raise kn, lower the speeds, round "
+                "the blocks more or raise simulation.skin (docs/physics.md, deep contacts)")
 
     def advance(self, n_steps: int) -> None:
         """Advance exactly n_steps steps (rebuilding the Verlet lists when needed)."""
@@ -184,20 +214,95 @@ class Simulation:
             status, done = loop.advance(m.geometry, self.law, self.state, self.contacts_, self.features,
                                         self.body_start, self.body_groups, self.ref_pos, self.ref_quat,
                                         m.gravity, self.dt, self.skin, remaining, self.counts,
-                                        self.flags, self.moved, self.skip_apart, self.parallel)
+                                        self.flags, self.moved, self.skip_apart, self.active, self.parallel)
             remaining -= done
-            if status == loop.STATUS_NONFINITE:
+            if status in (loop.STATUS_NONFINITE, loop.STATUS_LOST_CONTACT):
                 self._check_flags()
             elif status == loop.STATUS_REBUILD:
                 self.rebuild()
                 loop.displacement_since_rebuild(m.geometry, self.state, self.ref_pos, self.ref_quat,
                                                 self.dt, self.moved, self.parallel)
-                if np.any(self.moved[: m.nfree] > 0.5 * self.skin):
-                    b = int(np.argmax(self.moved[: m.nfree]))
+                inside = self.active[: m.nfree] != 0
+                if np.any(inside & (self.moved[: m.nfree] > 0.5 * self.skin)):
+                    b = int(np.argmax(np.where(inside, self.moved[: m.nfree], -1.0)))
                     raise EngineError(
                         f"body {b} moves {self.moved[b]:.3g} m in one step (t = {self.time:.6g} s), more "
                         f"than half the Verlet skin ({self.skin:.3g} m): contacts could be missed; "
                         "lower dt or raise simulation.skin")
+
+    # ------------------------------------------------------------------ the domain
+    def left_domain_margin(self) -> float:
+        """How far beyond every support a free body must be to count as out of the domain:
+        twice the largest free-body reach (core circumradius + radius) plus the skin."""
+        geo = self.model.geometry
+        n = self.model.nfree
+        return 2.0 * float(np.max(geo.core_radius[:n] + geo.radius[:n])) + self.skin
+
+    def mark_left_domain(self) -> np.ndarray:
+        """Take out of the contact detection the free bodies that can never touch a support
+        again (called at every list rebuild); returns them.
+
+        With gravity g: the body is entirely below the lowest point of the active supports
+        (along g) by more than left_domain_margin and moves down (v . g >= 0); in free fall
+        it only goes farther.  Without gravity: it is beyond the supports' bounding box on
+        some axis by more than the margin and moves away along that axis.  Such a body
+        keeps its free flight (the integration is the same) but is paired with nothing, is
+        not put in the cell grid and triggers no rebuild; it stays out (a later stage that
+        turns gravity does not bring it back).  A scene without supports has no domain."""
+        m = self.model
+        n = m.nfree
+        geo = m.geometry
+        st = self.state
+        supports = [b for b in range(n, m.nbody) if self.active[b] != 0]
+        if n == 0 or not supports:
+            return np.zeros(0, np.int64)
+        verts = np.concatenate([st.world_vertices[geo.vert_start[b]:geo.vert_start[b + 1]] for b in supports])
+        rads = np.concatenate([np.full(geo.vert_start[b + 1] - geo.vert_start[b], geo.radius[b])
+                               for b in supports])
+        reach = geo.core_radius[:n] + geo.radius[:n]
+        margin = self.left_domain_margin()
+        pos, vel = st.pos[:n], st.vel[:n]
+        g = np.asarray(m.gravity, float)
+        gn = float(np.linalg.norm(g))
+        if gn > 0.0:
+            down = g / gn
+            lowest = float(np.max(verts @ down + rads))
+            out = (pos @ down - reach > lowest + margin) & (vel @ down >= 0.0)
+        else:
+            lo = np.min(verts - rads[:, None], axis=0)
+            hi = np.max(verts + rads[:, None], axis=0)
+            beyond_hi = (pos - reach[:, None] > hi + margin) & (vel >= 0.0)
+            beyond_lo = (pos + reach[:, None] < lo - margin) & (vel <= 0.0)
+            out = np.any(beyond_hi | beyond_lo, axis=1)
+        new = np.flatnonzero(out & (self.active[:n] != 0))
+        if new.size:
+            self.active[new] = 0
+            self.newly_left.extend((int(b), self.time) for b in new)
+        return new
+
+    def take_left_domain(self) -> list:
+        """The (body, time) pairs found out of the domain since the last call."""
+        out, self.newly_left = self.newly_left, []
+        return out
+
+    @property
+    def left_domain(self) -> np.ndarray:
+        """The free bodies out of the domain (mark_left_domain)."""
+        return np.flatnonzero(self.active[: self.model.nfree] == 0)
+
+    def kinetic_energy_in_domain(self) -> float:
+        """Kinetic energy of the free bodies still in the domain (all of them unless some
+        left it: the same sum as energies() then)."""
+        n = self.model.nfree
+        inside = self.active[:n] != 0
+        if np.all(inside):
+            e = self.energies()
+            return float(e["kinetic_translational"] + e["kinetic_rotational"])
+        st = self.state
+        m = self.model.geometry.mass[:n]
+        kt = 0.5 * np.sum((m * np.einsum("ij,ij->i", st.vel[:n], st.vel[:n]))[inside])
+        kr = 0.5 * np.sum(np.einsum("ij,ij->i", st.angvel[:n], st.angmom[:n])[inside])
+        return float(kt + kr)
 
     # ------------------------------------------------------------------ measuring
     def contacts(self) -> dict:
