@@ -112,7 +112,7 @@ clean-packings:
 ACC := accuracy
 # single bodies cost next to nothing a run: many fractions, to see the error's oscillation with dt
 ACC_FRACTIONS := 0.01,0.015,0.02,0.03,0.05,0.07,0.1,0.15,0.2,0.25,0.3,0.4,0.5
-.PHONY: accuracy-impact accuracy-trajectory accuracy-avalanche accuracy-kn
+.PHONY: accuracy-impact accuracy-trajectory accuracy-avalanche accuracy-kn stability-map
 
 accuracy-impact: $(STAMP)
 	@mkdir -p $(ACC)
@@ -143,3 +143,8 @@ accuracy-kn: $(STAMP)
 	$(ACC_KN) --seeds-at 1e4 -o $(ACC)/avalanche_kn_seeds_at_1e4.nc
 	$(ACC_KN) --seeds-at 1e6 -o $(ACC)/avalanche_kn_seeds_at_1e6.nc
 	$(ACC_KN) --seeds-at 1e7 -o $(ACC)/avalanche_kn_seeds_at_1e7.nc
+
+# Stability map (docs/stability.md): kn 1e4-1e9 x dt/dt_crit 0.01-5 on a brick drop and a resting
+# pile of 200 bricks; NetCDF and tables in stability/ (about 15 min on one core)
+stability-map: $(STAMP)
+	NUMBA_NUM_THREADS=1 $(BIN)/python scripts/stability_map.py --case drop pile
