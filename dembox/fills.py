@@ -178,6 +178,15 @@ def _ordered_sites(fill, container, shape, mass):
                         f"{count} bodies ({layers} layers)")
     rng = np.random.default_rng(fill.seed)
     pitch = {ax: L[ax] / counts[ax] for ax in (a, b)}
+    if fill.jitter > 0.0:
+        # neighbours shifted towards each other keep at least the gap between them
+        room = min(0.5 * (pitch[ax] - e[ax] - gap) for ax in (a, b))
+        if fill.jitter > room:
+            raise FillError("jitter", f"at most {max(room, 0.0):.6g} m (half the room left across the "
+                            f"layers by {counts[a]} x {counts[b]} bodies and the gap {gap:g} m)",
+                            f"{fill.jitter:g}")
+    # its own generator, so that a fill without jitter keeps the flips it always had
+    shift = np.random.default_rng([fill.seed, 1])
     sites, rots, offs = [], [], []
     for k in range(count):
         layer, rest = divmod(k, per_layer)
@@ -186,6 +195,9 @@ def _ordered_sites(fill, container, shape, mass):
         site[a] = -L[a] / 2 + (i + 0.5) * pitch[a]
         site[b] = -L[b] / 2 + (j + 0.5) * pitch[b]
         site[h] = sgn * (-L[h] / 2 + gap + 0.5 * e[h] + layer * pitch_h)
+        if fill.jitter > 0.0:
+            site[a] += shift.uniform(-fill.jitter, fill.jitter)
+            site[b] += shift.uniform(-fill.jitter, fill.jitter)
         F = _FLIPS[int(rng.integers(4))] if fill.flips else _FLIPS[0]
         R = M @ F
         sites.append(site)

@@ -172,6 +172,27 @@ def test_ordered_fill_axes_and_flips():
     assert scenario(doc).bodies != sc.bodies
 
 
+def test_ordered_fill_jitter_shifts_sites_across_the_layers_only():
+    """jitter: each site moves by at most jitter along the two cross axes, never along the
+    stacking axis; the flips drawn are those of the fill without jitter; the bodies stay
+    inside and apart; too much jitter is refused with the largest allowed."""
+    base = {"type": "ordered", "count": 60, "bottom": "base", "gap": 2e-4, "flips": True, "seed": 3}
+    plain = scenario(box_doc(dict(base)))
+    jit = 5e-4
+    shifted = scenario(box_doc(dict(base, jitter=jit)))
+    p0, Rc, _ = box_frame(plain)
+    d = np.array([Rc.T @ (np.asarray(b.position) - np.asarray(a.position))
+                  for a, b in zip(plain.bodies, shifted.bodies)])
+    assert np.all(np.abs(d[:, :2]) <= jit) and np.all(d[:, 2] == 0.0)          # base: stacking along z
+    assert np.std(d[:, 0]) > 0.4 * jit / math.sqrt(3)                           # uniform: std jit / sqrt(3)
+    assert [b.orientation for b in plain.bodies] == [b.orientation for b in shifted.bodies]
+    assert_inside(shifted, shifted.bodies)
+    assert no_contacts(shifted) == 0
+    assert scenario(box_doc(dict(base, jitter=jit))).bodies == shifted.bodies   # deterministic
+    e = refuse(box_doc(dict(base, jitter=5e-3)), "fills[0].jitter", "at most")
+    assert "5e-03" in str(e) or "0.005" in str(e)
+
+
 def test_ordered_bevelled_bricks_keep_the_lattice():
     doc = box_doc({"type": "ordered", "count": 30, "flips": True, "bottom": "base"})
     doc["shapes"]["brick"].update(bevel_deg=2.0, bevel_faces=3)

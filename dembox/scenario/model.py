@@ -162,6 +162,7 @@ class FillSpec:
     spacing: float | None = None      # random: lattice pitch, m (None = automatic)
     axes: tuple[str, str, str] = ("x", "y", "z")  # ordered: container axis of each body axis
     flips: bool = False               # ordered: random 180 degree turns about the body axes
+    jitter: float = 0.0               # ordered: m, largest random shift of a site across the layers
     layout: tuple[int, int, int] = (0, 0, 0)       # sites along (stacking axis, cross axis a, b)
     first_body: int = 0               # index of its first body in Scenario.bodies
 

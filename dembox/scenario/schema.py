@@ -74,7 +74,7 @@ STAGE_INTERACTION_KEYS = INTERACTION_KEYS
 FILL_TYPES = ("random", "ordered")
 _FILL_COMMON = ("name", "type", "container", "shape", "material", "count", "bulk_volume",
                 "bulk_density", "bottom", "seed", "gap")
-FILL_KEYS = {"random": _FILL_COMMON + ("spacing",), "ordered": _FILL_COMMON + ("axes", "flips")}
+FILL_KEYS = {"random": _FILL_COMMON + ("spacing",), "ordered": _FILL_COMMON + ("axes", "flips", "jitter")}
 #: default threshold of until = "rest": this many joules per free body
 REST_KE_PER_BODY = 1.0e-6
 #: default time the kinetic energy must stay below the threshold, s
@@ -811,9 +811,12 @@ def _parse_fills(ctx: _Ctx, doc: dict, sim: Simulation, shapes: dict, materials:
             flips = t["flips"]
             if not isinstance(flips, bool):
                 raise ctx.err(f"{p}.flips", "true or false", _describe(flips))
+        jitter = 0.0
+        if "jitter" in t:
+            jitter = _non_negative(ctx, t["jitter"], f"{p}.jitter", "a shift >= 0 in m")
         spec = FillSpec(index=i, name=name, type=typ, container=cname, shape=shape, material=material,
                         count=count or 0, bulk_volume=vol, bulk_density=rho, bottom=bottom, seed=seed,
-                        gap=gap, spacing=spacing, axes=axes, flips=flips)  # type: ignore[arg-type]
+                        gap=gap, spacing=spacing, axes=axes, flips=flips, jitter=jitter)  # type: ignore[arg-type]
         first = len(bodies) + len(made)
         try:
             spec, new = _fills.place(spec, container, shapes[shape], materials[material].density, first)
