@@ -115,21 +115,29 @@ def test_resume_refuses_a_changed_scenario(tmp_path):
     assert (tmp_path / "x.h5").read_bytes() == before
 
 
-def test_sigint_writes_a_checkpoint_and_exits_cleanly(tmp_path):
-    doc = drop_doc(duration=2.0)
-    doc["simulation"]["dt"] = 2.0e-6
-    sc_path = write_scenario(doc, tmp_path / "drop.toml")
-    out = tmp_path / "int.h5"
+def _run_and_interrupt(sc_path, out, after):
+    """`dembox run` in a subprocess, SIGINT `after` s once the run file exists:
+    (exit status, stderr, seconds from the signal to the exit)."""
     env = dict(os.environ, PYTHONPATH=str(REPO))
     proc = subprocess.Popen(DEMBOX + ["run", sc_path, "-o", str(out), "--quiet"], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
     while time.time() < deadline and not out.exists():
         time.sleep(0.05)
-    time.sleep(1.0)
+    time.sleep(after)
+    sent = time.time()
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130, err
+    return proc.returncode, err, time.time() - sent
+
+
+def test_sigint_writes_a_checkpoint_and_exits_cleanly(tmp_path):
+    doc = drop_doc(duration=2.0)
+    doc["simulation"]["dt"] = 2.0e-6
+    sc_path = write_scenario(doc, tmp_path / "drop.toml")
+    out = tmp_path / "int.h5"
+    returncode, err, _ = _run_and_interrupt(sc_path, out, after=1.0)
+    assert returncode == 130, err
     assert "--resume" in err
     with read_run(out) as run:
         assert run.status == "interrupted"
@@ -147,24 +155,14 @@ def test_sigint_between_sparse_snapshots_is_served_at_once_and_resumes_bit_ident
     doc["output"]["checkpoint_every"] = 1.0
     sc_path = write_scenario(doc, tmp_path / "drop.toml")
     out = tmp_path / "int.h5"
-    env = dict(os.environ, PYTHONPATH=str(REPO))
-    proc = subprocess.Popen(DEMBOX + ["run", sc_path, "-o", str(out), "--quiet"], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 120
-    while time.time() < deadline and not out.exists():
-        time.sleep(0.05)
-    time.sleep(0.5)
-    sent = time.time()
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
-    waited = time.time() - sent
-    assert proc.returncode == 130, err
+    returncode, err, waited = _run_and_interrupt(sc_path, out, after=0.5)
+    assert returncode == 130, err
     with read_run(out) as run:
         step = run.checkpoint_attrs["step"]
     assert 0 < step < 1_000_000 and step % 500_000 != 0    # off the snapshot grid
     assert waited < 10.0, waited                           # the checkpoint commit included
-    r = subprocess.run(DEMBOX + ["run", sc_path, "-o", str(out), "--quiet", "--resume"], env=env,
-                       capture_output=True, text=True)
+    r = subprocess.run(DEMBOX + ["run", sc_path, "-o", str(out), "--quiet", "--resume"],
+                       env=dict(os.environ, PYTHONPATH=str(REPO)), capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     whole = run_scenario(load_scenario(sc_path), tmp_path / "whole.h5", quiet=True)
     assert_identical(everything(out)[0], everything(whole.path)[0])
