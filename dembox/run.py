@@ -89,28 +89,20 @@ SNAPSHOT_FIELD_SPECS = {
 }
 
 
+#: the snapshot fields that are state arrays (the rest are computed: coordination)
+_STATE_OF_FIELD = {"position": "pos", "orientation": "quat", "velocity": "vel", "angular_velocity": "angvel",
+                   "contact_force": "force", "contact_torque": "torque"}
+
+
 def snapshot_fields(sim: Simulation, fields) -> dict:
     """The per-body snapshot fields named in `fields`, gathered from the state (copies)."""
     n = sim.model.nfree
-    st = sim.state
     out = {}
     for name in fields:
-        if name == "position":
-            out[name] = st.pos[:n].copy()
-        elif name == "orientation":
-            out[name] = st.quat[:n].copy()
-        elif name == "velocity":
-            out[name] = st.vel[:n].copy()
-        elif name == "angular_velocity":
-            out[name] = st.angvel[:n].copy()
-        elif name == "contact_force":
-            out[name] = st.force[:n].copy()
-        elif name == "contact_torque":
-            out[name] = st.torque[:n].copy()
-        elif name == "coordination":
+        if name == "coordination":
             out[name] = sim.coordination()
-        else:  # pragma: no cover - the scenario parser refuses other names
-            raise KeyError(name)
+        else:
+            out[name] = getattr(sim.state, _STATE_OF_FIELD[name])[:n].copy()
     return out
 
 
