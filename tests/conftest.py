@@ -71,3 +71,21 @@ def rz(a):
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+def two_sliding_bricks_doc(duration: float = 0.05, checkpoint_every: float = 0.05) -> dict:
+    """Two bricks sliding flat on a forex floor (explicit bodies, Table 1 laws, no fill): a
+    deposit in a few hundred steps, for the many-run tests (sweeps, studies)."""
+    doc = base_scenario(duration=duration)
+    doc["output"].update(snapshot_every=0.01, checkpoint_every=checkpoint_every)
+    doc["interactions"] = [{"pair": ["brick", "forex"], **BRICK_SUPPORT},
+                           {"pair": ["brick", "brick"], **BRICK_BRICK}]
+    h = BRICK[2] / 2 + 1e-3
+    doc["bodies"] = [{"shape": "brick", "material": "brick", "position": [0.0, h, 0.0],
+                      "orientation_deg": [90.0, 0.0, 0.0], "velocity": [0.4, 0.0, 0.0]},
+                     {"shape": "brick", "material": "brick", "position": [0.05, h, 0.0],
+                      "orientation_deg": [90.0, 0.0, 0.0], "velocity": [0.3, 0.0, 0.1]}]
+    doc["supports"] = [{"name": "floor", "type": "rectangle", "material": "forex", "origin": [-1.0, -0.001, -1.0],
+                        "u": [2.0, 0.0, 0.0], "v": [0.0, 0.0, 2.0], "radius": 0.001}]
+    doc["analysis"] = {"moving_speed": 10.0}
+    return doc

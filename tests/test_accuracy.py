@@ -179,20 +179,8 @@ def test_restitution_is_read_at_the_contact_free_snapshots(tmp_path):
 def _two_bricks(path: Path) -> str:
     """Two bricks sliding on a floor (explicit bodies, no fill): a deposit in a few hundred steps."""
     import tomli_w
-    from conftest import BRICK, base_scenario
-    doc = base_scenario(duration=0.05)
-    doc["output"].update(snapshot_every=0.01, checkpoint_every=0.05)
-    doc["interactions"] = [{"pair": ["brick", "forex"], "kn": 1e5, "en2": 0.53, "kt_kn": 0.42, "mu": 0.46},
-                           {"pair": ["brick", "brick"], "kn": 1e5, "en2": 0.13, "kt_kn": 0.27, "mu": 0.86}]
-    h = BRICK[2] / 2 + 1e-3
-    doc["bodies"] = [{"shape": "brick", "material": "brick", "position": [0.0, h, 0.0],
-                      "orientation_deg": [90.0, 0.0, 0.0], "velocity": [0.4, 0.0, 0.0]},
-                     {"shape": "brick", "material": "brick", "position": [0.05, h, 0.0],
-                      "orientation_deg": [90.0, 0.0, 0.0], "velocity": [0.3, 0.0, 0.1]}]
-    doc["supports"] = [{"name": "floor", "type": "rectangle", "material": "forex", "origin": [-1.0, -0.001, -1.0],
-                        "u": [2.0, 0.0, 0.0], "v": [0.0, 0.0, 2.0], "radius": 0.001}]
-    doc["analysis"] = {"moving_speed": 10.0}
-    path.write_text(tomli_w.dumps(doc))
+    from conftest import two_sliding_bricks_doc
+    path.write_text(tomli_w.dumps(two_sliding_bricks_doc()))
     return str(path)
 
 

@@ -14,7 +14,7 @@ import tomli_w
 import xarray as xr
 from click.testing import CliRunner
 
-from conftest import BRICK, base_scenario
+from conftest import BRICK, base_scenario, two_sliding_bricks_doc
 from dembox.calibration.kinematics import write_kinematics
 from dembox.calibration.objective import impact_task
 from dembox.calibration.study import Study, probe_task, read_cached, task_key, task_name_of
@@ -139,19 +139,7 @@ def test_cli_calibrate_refuses_bad_files(tmp_path, short_impact):
 
 # ------------------------------------------------------------------ sweeps
 def _tiny_scenario(path: Path) -> Path:
-    doc = base_scenario(duration=0.05)
-    doc["output"].update(snapshot_every=0.01, checkpoint_every=0.02)
-    doc["interactions"] = [{"pair": ["brick", "forex"], "kn": 1e5, "en2": 0.53, "kt_kn": 0.42, "mu": 0.46},
-                           {"pair": ["brick", "brick"], "kn": 1e5, "en2": 0.13, "kt_kn": 0.27, "mu": 0.86}]
-    h = BRICK[2] / 2 + 1e-3
-    doc["bodies"] = [{"shape": "brick", "material": "brick", "position": [0.0, h, 0.0],
-                      "orientation_deg": [90.0, 0.0, 0.0], "velocity": [0.4, 0.0, 0.0]},
-                     {"shape": "brick", "material": "brick", "position": [0.05, h, 0.0],
-                      "orientation_deg": [90.0, 0.0, 0.0], "velocity": [0.3, 0.0, 0.1]}]
-    doc["supports"] = [{"name": "floor", "type": "rectangle", "material": "forex", "origin": [-1.0, -0.001, -1.0],
-                        "u": [2.0, 0.0, 0.0], "v": [0.0, 0.0, 2.0], "radius": 0.001}]
-    doc["analysis"] = {"moving_speed": 10.0}
-    path.write_text(tomli_w.dumps(doc))
+    path.write_text(tomli_w.dumps(two_sliding_bricks_doc(checkpoint_every=0.02)))
     return path
 
 
