@@ -146,6 +146,18 @@ def check(scenario, all_bodies):
     longest = "at most " if sc.stages else ""
     click.echo(f"duration: {longest}{sc.simulation.duration:g} s = {longest}{steps} steps; snapshots every "
                f"{sc.output.snapshot_every:g} s, checkpoints every {sc.output.checkpoint_every:g} s -> {sc.output.file}")
+    from .overlaps import SHALLOW_REPORT, intersection_message, shallow_message
+    from .run import start_overlaps
+    rep = start_overlaps(sc, model)
+    if rep.intersecting:
+        _fail(intersection_message(model, rep))
+    if rep.shallow_max_ratio > SHALLOW_REPORT:
+        click.echo("initial overlaps: " + shallow_message(model, rep).removeprefix("warning: "))
+    elif rep.shallow_count:
+        click.echo(f"initial overlaps: {rep.shallow_count} contact point(s), the largest {rep.shallow_max:.3g} m "
+                   f"({100 * rep.shallow_max_ratio:.2g} % of r_i + r_j)")
+    else:
+        click.echo("initial overlaps: none")
 
 
 @main.command()
@@ -172,6 +184,14 @@ def info(runfile, rebound, as_json):
         out["snapshots"] = run.rows("snapshots") if "snapshots" in run.series_groups else 0
         if "failure" in run.attrs:
             out["failure"] = run.attrs["failure"]
+        if "bodies_left_domain" in run.attrs:
+            names = str(run.attrs.get("bodies_left_domain_names", ""))
+            out["bodies_left_domain"] = int(run.attrs["bodies_left_domain"])
+            out["bodies_left_domain_names"] = names.split("\n") if names else []
+        if "initial_overlap_count" in run.attrs:
+            out["initial_overlaps"] = {"count": int(run.attrs["initial_overlap_count"]),
+                                       "max_m": float(run.attrs["initial_overlap_max"]),
+                                       "energy_J": float(run.attrs["initial_overlap_energy"])}
         if "energy" in run.series_groups and run.rows("energy"):
             e = run.series("energy", rows=slice(-1, None))
             e0 = run.series("energy", rows=slice(0, 1))
@@ -205,6 +225,14 @@ def info(runfile, rebound, as_json):
         click.echo(f"  checkpoint:  step {out['checkpoint_step']} of {out['total_steps']} "
                    f"(t = {out['checkpoint_time']:.6g} s, {pct:.1f} %), dt = {out['dt']:.4g} s")
     click.echo(f"  snapshots:   {out['snapshots']}")
+    if "initial_overlaps" in out:
+        o = out["initial_overlaps"]
+        click.echo(f"  overlaps:    {o['count']} contact point(s) overlapping at the start, the largest by "
+                   f"{o['max_m']:.3g} m, {o['energy_J']:.3g} J of elastic energy")
+    if "bodies_left_domain" in out:
+        names = [n for n in out["bodies_left_domain_names"] if n]
+        shown = (": " + ", ".join(names[:5]) + (f" and {len(names) - 5} more" if len(names) > 5 else "")) if names else ""
+        click.echo(f"  left domain: {out['bodies_left_domain']} free bodies, in free flight from then on{shown}")
     if "energy_final" in out:
         ef = out["energy_final"]
         e0 = out["energy_initial_J"]

@@ -459,6 +459,18 @@ def run_scenario(scenario, output: Path | str | None = None, *, resume: bool = F
                      wall=_time.perf_counter() - wall0, message=message)
 
 
+def start_overlaps(scenario, model: Model):
+    """The overlaps of the scenario's first state, as a fresh `dembox run` finds them (the
+    first stage's supports taken out): an OverlapReport (dembox/overlaps.py).  For
+    `dembox check`."""
+    import io
+    from .overlaps import initial_overlaps
+    sim = Simulation(model)
+    plan = plan_stages(scenario, model, True)
+    StageRunner(scenario, model, sim, plan, Schedule.of(model).snapshot_steps, stream=io.StringIO()).begin_first()
+    return initial_overlaps(sim)
+
+
 def _check_initial_overlaps(model, sim, runner) -> dict:
     """Refuse cores that intersect at the start (RunError, exit status 2, before the run
     file is made); report shallow overlaps (dembox/overlaps.py).  Returns run-file attributes."""

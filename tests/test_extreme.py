@@ -264,6 +264,9 @@ def test_cores_overlapping_at_the_start_are_refused_with_status_2_and_no_file(tm
     assert r.exit_code == 2, r.output
     assert "body 0 ('sunk') and support 1 ('floor'): cores interpenetrate by 0.001 m" in r.output
     assert not out.exists()
+    r = CliRunner().invoke(main, ["check", str(tmp_path / "sunk.toml")])     # check finds it too
+    assert r.exit_code == 2, r.output
+    assert "body 0 ('sunk') and support 1 ('floor'): cores interpenetrate by 0.001 m" in r.output
 
     doc = base_scenario(gravity=[0.0, 0.0, 0.0])
     add_pair(doc, "brick", "brick", BRICK_BRICK)
@@ -291,6 +294,12 @@ def test_shallow_overlap_at_the_start_gives_back_its_elastic_energy(tmp_path):
     stream = io.StringIO()
     run_scenario(scenario(doc), tmp_path / "preloaded.h5", quiet=True, stream=stream)
     assert "4 contact point(s) overlap at the start, the largest by 0.0005 m (25 %" in stream.getvalue()
+    write_scenario(doc, tmp_path / "preloaded.toml")
+    r = CliRunner().invoke(main, ["check", str(tmp_path / "preloaded.toml")])
+    assert r.exit_code == 0, r.output
+    assert "initial overlaps: 4 contact point(s) overlap at the start, the largest by 0.0005 m (25 %" in r.output
+    r = CliRunner().invoke(main, ["info", str(tmp_path / "preloaded.h5")])
+    assert "overlaps:    4 contact point(s) overlapping at the start, the largest by 0.0005 m" in r.output
     with read_run(tmp_path / "preloaded.h5") as run:
         e = run.series("energy")
         y = run.series("snapshots")["position"][:, 0, 1]
@@ -450,6 +459,8 @@ def test_a_brick_falling_off_the_plate_is_reported_and_touches_nothing(tmp_path)
         stage = run.series("stages")
         pos = run.series("snapshots")["position"]
         t = run.series("snapshots")["time"]
+    r = CliRunner().invoke(main, ["info", str(tmp_path / "leave.h5")])
+    assert "left domain: 1 free bodies, in free flight from then on: leaver" in r.output, r.output
     assert stage["reason"][0] == 1                            # rest, not max_duration
     assert stage["end_time"][0] < 0.5
     assert np.max(np.abs(pos[-1, :3] - pos[0, :3])) < 1e-6     # the others did not move

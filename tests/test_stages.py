@@ -395,6 +395,7 @@ def test_cli_check_accepts_the_staged_scenarios():
         r = CliRunner().invoke(main, ["check", str(repo / "scenarios" / name)])
         assert r.exit_code == 0, r.output
         assert "supports" in r.output and "release_box.gate" in r.output
+        assert "initial overlaps: none" in r.output          # fills place bodies apart
 
 
 def test_concurrent_packing_saves_lose_nothing(tmp_path):
