@@ -36,13 +36,18 @@ from dembox.scenario import parse_scenario  # noqa: E402
 BRICK = (0.031, 0.015, 0.008)
 
 
-def slope_scenario(n: int, seed: int = 1, dt: float | str = "auto", skin: float | None = None) -> dict:
+def slope_scenario(n: int, seed: int = 1, dt: float | str = "auto", skin: float | None = None,
+                   walls: bool = False) -> dict:
     """n bricks on a lattice above a 45° plate joined to a horizontal plate at x = 0.
 
     The lattice has 8 rows along the slope and 8 layers; its width across the
     slope grows with n, so that every n flows the same way per brick (the same
-    depth, the same collisions): the cost per body-step at different n then
-    measures the scaling of the engine, not a different flow."""
+    depth, the same collisions) but for the bricks on the two free sides of the
+    strip, a quarter of them at 500 bricks (8 columns) and 2 % at 8000.  walls:
+    two vertical side walls along the flow, 4 mm beyond the lattice's sides (a
+    channel): the side bricks then lean on a wall instead of spreading, and the
+    cost per body-step at different n measures the scaling of the engine, not a
+    different flow."""
     rng = np.random.default_rng(seed)
     spacing = 0.036
     along = 8                                         # rows along the slope
@@ -79,7 +84,11 @@ def slope_scenario(n: int, seed: int = 1, dt: float | str = "auto", skin: float 
             {"name": "slope", "type": "rectangle", "material": "forex", "origin": [-3 * s, 3 * s, -width / 2],
              "u": [3 * s, -3 * s, 0.0], "v": [0.0, 0.0, width], "radius": 0.001},
             {"name": "runout", "type": "rectangle", "material": "forex", "origin": [0.0, 0.0, -width / 2],
-             "u": [3.0, 0.0, 0.0], "v": [0.0, 0.0, width], "radius": 0.001}],
+             "u": [3.0, 0.0, 0.0], "v": [0.0, 0.0, width], "radius": 0.001}]
+        + ([{"name": f"wall_{side}", "type": "rectangle", "material": "forex",
+             "origin": [-3 * s, -0.2, sign * (across * spacing / 2 + 0.004 + 0.001)],
+             "u": [3 + 3 * s, 0.0, 0.0], "v": [0.0, 3 * s + 0.4, 0.0], "radius": 0.001}
+            for side, sign in (("left", -1.0), ("right", 1.0))] if walls else []),
     }
 
 
@@ -114,14 +123,14 @@ def step_phases(sim, n_steps: int) -> dict:
     return {f"us_{k}": 1e6 * v / (n_steps * n) for k, v in t.items()}
 
 
-def measure(n: int, threads: int, warmup: float, window: float, repeat: int, skin=None):
+def measure(n: int, threads: int, warmup: float, window: float, repeat: int, skin=None, walls=False):
     import numba
 
     from dembox.engine.simulation import Simulation
     from dembox.model import build_model
 
     numba.set_num_threads(threads)
-    model = build_model(parse_scenario(tomli_w.dumps(slope_scenario(n, skin=skin)), source="<bench>"))
+    model = build_model(parse_scenario(tomli_w.dumps(slope_scenario(n, skin=skin, walls=walls)), source="<bench>"))
     sim = Simulation(model)
     sim.initialise()
     dt = sim.dt
@@ -167,6 +176,8 @@ def main(argv=None):
     ap.add_argument("--window", type=float, default=0.02, help="s of simulated time per measurement")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--skin", type=float, default=None, help="Verlet skin (m); default: the engine's")
+    ap.add_argument("--walls", action="store_true",
+                    help="side walls along the flow (a channel): no free sides, the same flow per brick at every n")
     args = ap.parse_args(argv)
     # compile once outside the measurements
     measure(20, 1, 0.001, 0.001, 1)
@@ -175,7 +186,7 @@ def main(argv=None):
           f"{'feats/body':>10} {'motion':>7} {'contacts':>8} {'sums':>6}")
     for n in args.bricks:
         for th in args.threads:
-            m = measure(n, th, args.warmup, args.window, args.repeat, args.skin)
+            m = measure(n, th, args.warmup, args.window, args.repeat, args.skin, args.walls)
             print(f"{n:7d} {th:7d} {m['us_per_body_step']:13.3f} {m['body_steps_per_s']:13.3e} "
                   f"{m['contacts_per_body']:13.2f} {100 * m['rebuild_share']:9.1f} "
                   f"{m['rebuilds_per_1000_steps']:13.1f} {m['peak_rss_MB']:8.0f} {m['dt']:9.2e} "
