@@ -108,12 +108,12 @@ def step_phases(sim, n_steps: int) -> dict:
         t0 = time.perf_counter()
         loop.drift(geo, st, sim.dt, par)
         t1 = time.perf_counter()
-        loop.evaluate_contacts(geo, law, st, c, f, sim.dt, sim.moved, sim.skip_apart, sim.flags, par)
+        loop.evaluate_contacts(geo, law, st, c, f, sim.dt, sim.travel, sim.skip_apart, sim.flags, par)
         t2 = time.perf_counter()
         loop.accumulate_forces(geo, st, c, sim.body_start, sim.body_groups, par)
         t3 = time.perf_counter()
         loop.kick_and_check(geo, st, sim.model.gravity, sim.dt, sim.flags, sim.ref_pos, sim.ref_quat,
-                            sim.moved, par)
+                            sim.moved, sim.travel, par)
         t4 = time.perf_counter()
         t["motion"] += (t1 - t0) + (t4 - t3)
         t["contacts"] += t2 - t1

@@ -93,9 +93,9 @@ def test_skipping_changes_nothing_but_the_work():
     c = b.contacts_
     apart = c.kind == 0
     nfree = b.model.nfree
-    moved = b.moved
-    msum = moved[c.body_i] + np.where(c.body_j < nfree, moved[np.minimum(c.body_j, nfree - 1)], 0.0)
-    skipped = c.gap_ref > msum
+    odometer = b.travel[:, 0]
+    osum = odometer[c.body_i] + np.where(c.body_j < nfree, odometer[np.minimum(c.body_j, nfree - 1)], 0.0)
+    skipped = c.gap_ref > osum
     assert apart.sum() > 100
     assert skipped.sum() > 0.5 * apart.sum(), (skipped.sum(), apart.sum())
     assert not np.any(skipped & ~apart)
@@ -108,6 +108,11 @@ def test_checkpoints_without_gap_bounds_resume_the_same_run():
     b = _heap(np.random.default_rng(3), 30, 0.0, lattice=True)
     b.restore(old)
     assert np.all(np.isneginf(b.contacts_.gap_ref))
+    older = {k: v for k, v in ck.items() if k != "travel"}        # gap bounds of another definition
+    assert np.any(np.isfinite(ck["contact_gap_ref"]))
+    b.restore(older)
+    assert np.all(np.isneginf(b.contacts_.gap_ref)) and not np.any(b.travel)
+    b.restore(old)
     a.advance(3000)
     b.advance(3000)
     sa, sb = _state(a), _state(b)

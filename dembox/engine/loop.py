@@ -207,11 +207,11 @@ def _open_group(c, g, law, geo):
 
 
 @njit(cache=True, _nrt=False, inline='always')
-def edge_group_contact(c, g, geo, wv, moved_sum):
+def edge_group_contact(c, g, geo, wv, useful_gap):
     """Edge-edge group g now: (kind, overlap, point, normal, gap, lost), kind 0 when apart.
 
     gap: when apart, a lower bound on the distance between the two swept edges
-    (segment distance minus the radii) if it exceeds moved_sum, else -inf (not worth
+    (segment distance minus the radii) if it exceeds useful_gap, else -inf (not worth
     computing: the group cannot be skipped); -inf when touching.
 
     Deep contacts (docs/physics.md): when the edges were touching and their closest
@@ -234,7 +234,7 @@ def edge_group_contact(c, g, geo, wv, moved_sum):
             gap = dist - rsum        # interior closest points: the segment distance itself
         else:
             gap = segment_distance(c.vertex[g], c.other[g], geo, wv) - rsum
-        if gap <= moved_sum:
+        if gap <= useful_gap:
             gap = -math.inf
         lost = c.kind[g] != KIND_NONE and c.overlap[g] > rsum
         return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, gap, lost
@@ -262,12 +262,12 @@ DEEP_ALIGNED = 0.5
 
 
 @njit(cache=True, _nrt=False, inline='always')
-def vertex_group_contact(c, feats, g, geo, wv, wn, pos, rot, moved_sum):
+def vertex_group_contact(c, feats, g, geo, wv, wn, pos, rot, useful_gap):
     """Vertex group g now: (kind, overlap, point, normal, gap, lost), kind 0 when apart.
 
     gap: when apart, a lower bound on the distance from the swept vertex to the listed
     features (listed_features_distance_bound minus the radii) if the closest feature's
-    distance leaves room for it to exceed moved_sum, else -inf; -inf when touching.
+    distance leaves room for it to exceed useful_gap, else -inf; -inf when touching.
 
     Deep contacts (the vertex has gone through the surface of the other core; docs/physics.md):
     * the group was touching and now the closest listed feature is out of reach, or the
@@ -336,7 +336,7 @@ def vertex_group_contact(c, feats, g, geo, wv, wn, pos, rot, moved_sum):
                 return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -math.inf, touching
             return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, _vertex_gap(
                 bx, by, bz, feats, c.feat_start[g], c.feat_stop[g], geo, dist, rsum,
-                moved_sum), touching and c.overlap[g] > rsum
+                useful_gap), touching and c.overlap[g] > rsum
         bn = geo.shape_normals
         ftype = FEATURE_FACE
         dist = d
@@ -347,7 +347,7 @@ def vertex_group_contact(c, feats, g, geo, wv, wn, pos, rot, moved_sum):
         nz = r20 * nbx + r21 * nby + r22 * nbz
     elif not found:
         return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, _vertex_gap(
-            bx, by, bz, feats, c.feat_start[g], c.feat_stop[g], geo, dist, rsum, moved_sum), False
+            bx, by, bz, feats, c.feat_start[g], c.feat_stop[g], geo, dist, rsum, useful_gap), False
     cx = pos[other, 0] + r00 * cbx + r01 * cby + r02 * cbz
     cy = pos[other, 1] + r10 * cbx + r11 * cby + r12 * cbz
     cz = pos[other, 2] + r20 * cbx + r21 * cby + r22 * cbz
@@ -372,74 +372,76 @@ def vertex_group_contact(c, feats, g, geo, wv, wn, pos, rot, moved_sum):
 
 
 @njit(cache=True, _nrt=False, inline='always')
-def _vertex_gap(bx, by, bz, feats, start, stop, geo, dist, rsum, moved_sum):
+def _vertex_gap(bx, by, bz, feats, start, stop, geo, dist, rsum, useful_gap):
     """The gap bound of an apart vertex group (see vertex_group_contact); dist is the
     closest listed feature's distance (inf when none reports one), an upper bound on
-    the lower bound, so the bound is computed only when it may exceed moved_sum."""
-    if dist - rsum <= moved_sum:
+    the lower bound, so the bound is computed only when it may exceed useful_gap."""
+    if dist - rsum <= useful_gap:
         return -math.inf
     gap = listed_features_distance_bound(bx, by, bz, feats.ftype, feats.findex, start, stop, geo) - rsum
-    return gap if gap > moved_sum else -math.inf
+    return gap if gap > useful_gap else -math.inf
 
 
 @njit(cache=True, _nrt=False)
-def _evaluate_range(geo, law, st, c, feats, dt, moved, skip, flags, start, stop):
+def _evaluate_range(geo, law, st, c, feats, dt, travel, skip, flags, start, stop):
     for g in range(start, stop):
-        _evaluate_group(geo, law, st, c, feats, dt, moved, skip, flags, g)
+        _evaluate_group(geo, law, st, c, feats, dt, travel, skip, flags, g)
 
 
 @njit(cache=True, parallel=True, _nrt=False)
-def evaluate_contacts(geo, law, st, c, feats, dt, moved, skip, flags, parallel):
+def evaluate_contacts(geo, law, st, c, feats, dt, travel, skip, flags, parallel):
     """Contact geometry and forces of every group (Eqs. 1-4), history updated in place.
 
-    moved[b]: bound on how far any core point of free body b is from where it was at the
-    last rebuild (displacement_since_rebuild, for the positions of this evaluation).
-    skip: leave out the groups proven apart (see _evaluate_group); False evaluates every
-    group, with the same result.
+    travel[b, 0]: free body b's odometer, a bound on the length of the path of any of its
+    core points (kick_and_check adds the next step's displacement bound to it), and
+    travel[b, 1] the last step's bound.  skip: leave out the groups proven apart (see
+    _evaluate_group); False evaluates every group, with the same result.
     flags[i] = FLAG_LOST for the free body i of a group whose deep contact could not be
     followed (vertex_group_contact); other entries are left as they are."""
     n = c.body_i.shape[0]
     if parallel:
         for k in prange(n_chunks(n)):
-            _evaluate_range(geo, law, st, c, feats, dt, moved, skip, flags, k * CHUNK, min(n, (k + 1) * CHUNK))
+            _evaluate_range(geo, law, st, c, feats, dt, travel, skip, flags, k * CHUNK, min(n, (k + 1) * CHUNK))
     else:
-        _evaluate_range(geo, law, st, c, feats, dt, moved, skip, flags, 0, n)
+        _evaluate_range(geo, law, st, c, feats, dt, travel, skip, flags, 0, n)
 
 
 @njit(cache=True, _nrt=False, inline='always')
-def _moved_sum(geo, c, moved, g):
-    """How far the two bodies of group g may have moved since the rebuild, at most."""
+def _travel_sum(geo, c, travel, g, column):
+    """travel[:, column] of the two bodies of group g summed (a support does not move)."""
     j = c.body_j[g]
-    return moved[c.body_i[g]] + (moved[j] if j < geo.nfree else 0.0)
+    return travel[c.body_i[g], column] + (travel[j, column] if j < geo.nfree else 0.0)
 
 
 @njit(cache=True, _nrt=False, inline='always')
-def _evaluate_group(geo, law, st, c, feats, dt, moved, skip, flags, g):
-    # Skipping apart groups.  D_b(t) = moved[b] bounds how far any core point of b is at t
-    # from where it was at the rebuild, so between two evaluations at s and t it has moved
-    # at most D_b(s) + D_b(t).  When the group was apart at s with gap(s) (a lower bound on
-    # its feature distance minus the radii), gap_ref = gap(s) - D_i(s) - D_j(s), and
-    # gap(t) >= gap_ref - D_i(t) - D_j(t) > 0 proves it still apart at t: it has no history
-    # (kind 0, fn 0), its evaluation would write nothing, so it is left out.  gap_ref is
-    # -inf for touching groups, after every rebuild and when no useful bound is known.
-    if skip and c.gap_ref[g] > 0.0:
-        if c.gap_ref[g] > _moved_sum(geo, c, moved, g) * (1.0 + 1.0e-12) + 1.0e-15:
+def _evaluate_group(geo, law, st, c, feats, dt, travel, skip, flags, g):
+    # Skipping apart groups.  O_b(t) = travel[b, 0], the odometer of body b, bounds the
+    # length of the path of any of its core points, so between two evaluations at s and t
+    # such a point has moved at most O_b(t) - O_b(s).  When the group was apart at s with
+    # gap(s) (a lower bound on its feature distance minus the radii),
+    # gap_ref = gap(s) + O_i(s) + O_j(s), and gap(t) >= gap_ref - O_i(t) - O_j(t) > 0
+    # proves it still apart at t: it has no history (kind 0, fn 0), its evaluation would
+    # write nothing, so it is left out.  gap_ref is -inf for touching groups, after every
+    # rebuild and when no useful bound is known.
+    if skip and c.gap_ref[g] > -math.inf:
+        if c.gap_ref[g] > _travel_sum(geo, c, travel, g, 0) * (1.0 + 1.0e-12) + 1.0e-15:
             return
-    moved_sum = _moved_sum(geo, c, moved, g) if skip else math.inf
+    # a bound is useful_gap computing only when it exceeds a step's travel (else it would not skip the next step)
+    step_sum = _travel_sum(geo, c, travel, g, 1) if skip else math.inf
     if c.side[g] == SIDE_EDGE_EDGE:
         kind, h, px, py, pz, nx, ny, nz, gap, lost = edge_group_contact(c, g, geo, st.world_vertices,
-                                                                        moved_sum)
+                                                                        step_sum)
     else:
         kind, h, px, py, pz, nx, ny, nz, gap, lost = vertex_group_contact(c, feats, g, geo, st.world_vertices,
                                                                           st.world_normals, st.pos, st.rot,
-                                                                          moved_sum)
+                                                                          step_sum)
     if lost:
         flags[c.body_i[g]] = FLAG_LOST      # the same value from any thread
     if kind == KIND_NONE:
         if c.kind[g] != KIND_NONE or c.fn[g] != 0.0:
             _open_group(c, g, law, geo)
         if skip:
-            c.gap_ref[g] = gap - moved_sum
+            c.gap_ref[g] = gap + _travel_sum(geo, c, travel, g, 0)
         return
     if skip:
         c.gap_ref[g] = -math.inf
@@ -619,43 +621,73 @@ def displacement_since_rebuild(geo, st, ref_pos, ref_quat, dt, out, parallel):
 
 
 @njit(cache=True, _nrt=False)
-def _kick_check_range(geo, st, gravity, dt, flags, ref_pos, ref_quat, moved, start, stop):
+def _kick_check_range(geo, st, gravity, dt, flags, ref_pos, ref_quat, moved, travel, start, stop):
     for b in range(start, stop):
         _kick_body(geo, st, gravity, dt, True, flags, b)
-        moved[b] = _displacement_body(geo, st, ref_pos, ref_quat, dt, b)
+        moved[b], step = _displacement_and_step(geo, st, ref_pos, ref_quat, dt, b)
+        travel[b, 0] += step
+        travel[b, 1] = step
 
 
 @njit(cache=True, parallel=True, _nrt=False)
-def kick_and_check(geo, st, gravity, dt, flags, ref_pos, ref_quat, moved, parallel):
-    """kick (step 5) and displacement_since_rebuild in one pass over the bodies
-    (one parallel region less per step)."""
+def kick_and_check(geo, st, gravity, dt, flags, ref_pos, ref_quat, moved, travel, parallel):
+    """kick (step 5), displacement_since_rebuild and the odometers (travel, see
+    evaluate_contacts: the next step's displacement bound added) in one pass over the
+    bodies (one parallel region less per step)."""
     n = geo.nfree
     if parallel:
         for k in prange(n_chunks(n)):
-            _kick_check_range(geo, st, gravity, dt, flags, ref_pos, ref_quat, moved, k * CHUNK,
+            _kick_check_range(geo, st, gravity, dt, flags, ref_pos, ref_quat, moved, travel, k * CHUNK,
                               min(n, (k + 1) * CHUNK))
     else:
-        _kick_check_range(geo, st, gravity, dt, flags, ref_pos, ref_quat, moved, 0, n)
+        _kick_check_range(geo, st, gravity, dt, flags, ref_pos, ref_quat, moved, travel, 0, n)
 
 
 @njit(cache=True, _nrt=False, inline='always')
 def _displacement_body(geo, st, ref_pos, ref_quat, dt, b):
+    return _displacement_and_step(geo, st, ref_pos, ref_quat, dt, b)[0]
+
+
+#: absolute pad of a step's displacement bound (m): the rounding of the position update and
+#: of the world vertices, for positions within a few km of the origin
+STEP_PAD = 1.0e-15
+
+
+@njit(cache=True, _nrt=False, inline='always')
+def _displacement_and_step(geo, st, ref_pos, ref_quat, dt, b):
+    """Bounds on how far any core point of free body b will be after the next drift
+    (a) from where it was at the last rebuild and (b) from where it is now: translation
+    plus the sweep of the core by the rotation, 2 R sin(theta / 2).  sin(theta / 2) of
+    the step is the norm of the vector part of q_next q*, accurate for the tiny angles
+    of one step (1 - cos would lose them)."""
     d2 = 0.0
+    s2 = 0.0
+    big = 1.0
     for k in range(3):
-        nxt = st.pos[b, k] + dt * (st.vel[b, k] + 0.5 * dt * st.acc[b, k])
+        step = dt * (st.vel[b, k] + 0.5 * dt * st.acc[b, k])
+        nxt = st.pos[b, k] + step
         d2 += (nxt - ref_pos[b, k]) ** 2
+        s2 += step * step
+        big = max(big, abs(nxt))
     q0, q1, q2, q3 = advanced_quat(st.quat[b], st.angvel[b], st.angacc[b], dt)
     dot = abs(q0 * ref_quat[b, 0] + q1 * ref_quat[b, 1] + q2 * ref_quat[b, 2] + q3 * ref_quat[b, 3])
     sin_half = math.sqrt(max(0.0, 1.0 - min(1.0, dot) ** 2))
-    return math.sqrt(d2) + 2.0 * geo.core_radius[b] * sin_half
+    p0, p1, p2, p3 = st.quat[b, 0], st.quat[b, 1], st.quat[b, 2], st.quat[b, 3]
+    v1 = p0 * q1 - q0 * p1 - (q2 * p3 - q3 * p2)
+    v2 = p0 * q2 - q0 * p2 - (q3 * p1 - q1 * p3)
+    v3 = p0 * q3 - q0 * p3 - (q1 * p2 - q2 * p1)
+    step_sin_half = math.sqrt(v1 * v1 + v2 * v2 + v3 * v3)
+    reach = 2.0 * geo.core_radius[b]
+    return (math.sqrt(d2) + reach * sin_half,
+            math.sqrt(s2) + reach * step_sin_half + STEP_PAD * (big + geo.core_radius[b]))
 
 
 @njit(cache=True, _nrt=False)
 def advance(geo, law, st, c, feats, body_start, body_groups, ref_pos, ref_quat, gravity, dt, skin,
-            n_steps, counts, flags, moved, skip, active, parallel):
+            n_steps, counts, flags, moved, travel, skip, active, parallel):
     """Run up to n_steps steps; counts[0] is the step counter.
 
-    parallel: run the kernels on all threads (worth it from a few dozen bodies;
+    parallel: run the kernels on all threads (useful_gap it from a few dozen bodies;
     parallel=False runs the same kernels on the calling thread, with
     bit-identical results).
 
@@ -666,15 +698,15 @@ def advance(geo, law, st, c, feats, body_start, body_groups, ref_pos, ref_quat, 
     followed (flags say which bodies).
 
     moved must hold displacement_since_rebuild for the state given (kick_and_check keeps it
-    up to date from step to step); skip: see evaluate_contacts.  Free bodies with
+    up to date from step to step, and the odometers travel); skip: see evaluate_contacts.  Free bodies with
     active[b] = 0 (they left the domain, touch nothing) trigger no rebuild."""
     nfree = geo.nfree
     limit = 0.5 * skin
     for s in range(n_steps):
         drift(geo, st, dt, parallel)
-        evaluate_contacts(geo, law, st, c, feats, dt, moved, skip, flags, parallel)
+        evaluate_contacts(geo, law, st, c, feats, dt, travel, skip, flags, parallel)
         accumulate_forces(geo, st, c, body_start, body_groups, parallel)
-        kick_and_check(geo, st, gravity, dt, flags, ref_pos, ref_quat, moved, parallel)
+        kick_and_check(geo, st, gravity, dt, flags, ref_pos, ref_quat, moved, travel, parallel)
         counts[0] += 1
         for b in range(nfree):
             if flags[b] != 0:
@@ -686,9 +718,9 @@ def advance(geo, law, st, c, feats, body_start, body_groups, ref_pos, ref_quat, 
 
 
 @njit(cache=True, _nrt=False)
-def initial_forces(geo, law, st, c, feats, body_start, body_groups, gravity, flags, moved, parallel):
+def initial_forces(geo, law, st, c, feats, body_start, body_groups, gravity, flags, travel, parallel):
     """Contacts, forces and accelerations at t = 0 (contacts start with no history; every
     group evaluated)."""
-    evaluate_contacts(geo, law, st, c, feats, 0.0, moved, False, flags, parallel)
+    evaluate_contacts(geo, law, st, c, feats, 0.0, travel, False, flags, parallel)
     accumulate_forces(geo, st, c, body_start, body_groups, parallel)
     kick(geo, st, gravity, 0.0, False, flags, parallel)

@@ -84,6 +84,9 @@ class Simulation:
         self.energy_acc = np.zeros(loop.N_ENERGY_ACC)
         self.flags = np.zeros(max(model.nfree, 1), np.int64)
         self.moved = np.zeros(max(model.nfree, 1))
+        #: per free body: the odometer (a bound on the path length of its core points since
+        #: the last rebuild, m) and the last step's displacement bound (loop.evaluate_contacts)
+        self.travel = np.zeros((max(model.nfree, 1), 2))
         #: leave out the contact groups proven apart (exact: the same result either way)
         self.skip_apart = True
         self.dt = model.time_step.dt
@@ -113,7 +116,7 @@ class Simulation:
             self.active[index[name]] = 0
         self.rebuild(removing_supports=True)
         loop.initial_forces(self.model.geometry, self.law, self.state, self.contacts_, self.features,
-                            self.body_start, self.body_groups, self.model.gravity, self.flags, self.moved, self.parallel)
+                            self.body_start, self.body_groups, self.model.gravity, self.flags, self.travel, self.parallel)
 
     def set_law(self, law) -> None:
         """Contact parameters from now on (a stage's overrides); histories are kept."""
@@ -160,6 +163,7 @@ class Simulation:
         self.body_start, self.body_groups = neighbors.body_group_lists(self.model.nbody, g_i, g_j)
         self.ref_pos[...] = st.pos
         self.ref_quat[...] = st.quat
+        self.travel[:, 0] = 0.0              # the new groups know no gap yet (gap_ref = -inf)
         self.counts[1] += 1
         if lost and not removing_supports:
             ratio = float(np.max(old.overlap[deep_old] / rsum_old[deep_old]))
@@ -178,7 +182,7 @@ class Simulation:
         st.angvel_half[...] = st.angvel
         self.rebuild()
         loop.initial_forces(geo, self.law, st, self.contacts_, self.features, self.body_start,
-                            self.body_groups, self.model.gravity, self.flags, self.moved, self.parallel)
+                            self.body_groups, self.model.gravity, self.flags, self.travel, self.parallel)
         self._check_flags()
         self.initial_energy = self.energies()
 
@@ -214,7 +218,8 @@ class Simulation:
             status, done = loop.advance(m.geometry, self.law, self.state, self.contacts_, self.features,
                                         self.body_start, self.body_groups, self.ref_pos, self.ref_quat,
                                         m.gravity, self.dt, self.skin, remaining, self.counts,
-                                        self.flags, self.moved, self.skip_apart, self.active, self.parallel)
+                                        self.flags, self.moved, self.travel, self.skip_apart, self.active,
+                                        self.parallel)
             remaining -= done
             if status in (loop.STATUS_NONFINITE, loop.STATUS_LOST_CONTACT):
                 self._check_flags()
@@ -427,6 +432,7 @@ class Simulation:
         out["feature_index_space"] = FEATURE_INDEX_SHAPE
         out["ref_pos"] = self.ref_pos.copy()
         out["ref_quat"] = self.ref_quat.copy()
+        out["travel"] = self.travel.copy()
         out["counts"] = self.counts.copy()
         out["active"] = self.active.copy()
         out["energy_acc"] = self.energy_acc.copy()
@@ -445,7 +451,9 @@ class Simulation:
         for name in STATE_FIELDS:
             getattr(st, name)[...] = ckpt[name]
         fields = {name: np.array(ckpt["contact_" + name]) for name in CONTACT_FIELDS if "contact_" + name in ckpt}
-        if "gap_ref" not in fields:   # checkpoints written before groups were skipped: none is
+        if "gap_ref" not in fields or "travel" not in ckpt:
+            # checkpoints written before groups were skipped, or with the gap bounds of the
+            # displacement since the rebuild: no gap is known
             fields["gap_ref"] = np.full(fields["body_i"].shape[0], -np.inf)
         self.contacts_ = Contacts(**fields)
         findex = np.array(ckpt["feature_index"], np.int64)
@@ -457,6 +465,7 @@ class Simulation:
             self.model.nbody, self.contacts_.body_i, self.contacts_.body_j)
         self.ref_pos[...] = ckpt["ref_pos"]
         self.ref_quat[...] = ckpt["ref_quat"]
+        self.travel[...] = ckpt["travel"] if "travel" in ckpt else 0.0
         self.counts[...] = ckpt["counts"]
         self.active[...] = ckpt["active"]
         self.energy_acc[...] = ckpt["energy_acc"]
