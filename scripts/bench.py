@@ -108,7 +108,7 @@ def step_phases(sim, n_steps: int) -> dict:
         t0 = time.perf_counter()
         loop.drift(geo, st, sim.dt, par)
         t1 = time.perf_counter()
-        loop.evaluate_contacts(geo, law, st, c, f, sim.dt, sim.travel, sim.skip_apart, sim.flags, par)
+        loop.evaluate_contacts(geo, law, st, c, f, sim.dt, sim.travel, sim.skip_apart, sim.flags, sim.work, par)
         t2 = time.perf_counter()
         loop.accumulate_forces(geo, st, c, sim.body_start, sim.body_groups, par)
         t3 = time.perf_counter()

@@ -383,27 +383,41 @@ def _vertex_gap(bx, by, bz, feats, start, stop, geo, dist, rsum, useful_gap):
 
 
 @njit(cache=True, _nrt=False)
-def _evaluate_range(geo, law, st, c, feats, dt, travel, skip, flags, start, stop):
+def _evaluate_range(geo, law, st, c, feats, dt, travel, skip, flags, work, start, stop):
+    if not skip:
+        for g in range(start, stop):
+            _evaluate_group(geo, law, st, c, feats, dt, travel, skip, flags, g)
+        return
+    # two passes: a lean loop lists the groups not proven apart in work[start:], then only
+    # these go through the (large, inlined) evaluation; one loop with the test inside the
+    # evaluation cost 4-5 times more per skipped group
+    m = start
     for g in range(start, stop):
-        _evaluate_group(geo, law, st, c, feats, dt, travel, skip, flags, g)
+        if not _proven_apart(geo, c, travel, g):
+            work[m] = g
+            m += 1
+    for q in range(start, m):
+        _evaluate_group(geo, law, st, c, feats, dt, travel, skip, flags, work[q])
 
 
 @njit(cache=True, parallel=True, _nrt=False)
-def evaluate_contacts(geo, law, st, c, feats, dt, travel, skip, flags, parallel):
+def evaluate_contacts(geo, law, st, c, feats, dt, travel, skip, flags, work, parallel):
     """Contact geometry and forces of every group (Eqs. 1-4), history updated in place.
 
     travel[b, 0]: free body b's odometer, a bound on the length of the path of any of its
     core points (kick_and_check adds the next step's displacement bound to it), and
     travel[b, 1] the last step's bound.  skip: leave out the groups proven apart (see
-    _evaluate_group); False evaluates every group, with the same result.
+    _proven_apart); False evaluates every group, with the same result.  work: scratch of
+    one entry per group.
     flags[i] = FLAG_LOST for the free body i of a group whose deep contact could not be
     followed (vertex_group_contact); other entries are left as they are."""
     n = c.body_i.shape[0]
     if parallel:
         for k in prange(n_chunks(n)):
-            _evaluate_range(geo, law, st, c, feats, dt, travel, skip, flags, k * CHUNK, min(n, (k + 1) * CHUNK))
+            _evaluate_range(geo, law, st, c, feats, dt, travel, skip, flags, work, k * CHUNK,
+                            min(n, (k + 1) * CHUNK))
     else:
-        _evaluate_range(geo, law, st, c, feats, dt, travel, skip, flags, 0, n)
+        _evaluate_range(geo, law, st, c, feats, dt, travel, skip, flags, work, 0, n)
 
 
 @njit(cache=True, _nrt=False, inline='always')
@@ -414,19 +428,24 @@ def _travel_sum(geo, c, travel, g, column):
 
 
 @njit(cache=True, _nrt=False, inline='always')
+def _proven_apart(geo, c, travel, g):
+    """Whether group g is proven apart, so that its evaluation can be left out.
+
+    O_b(t) = travel[b, 0], the odometer of body b, bounds the
+    length of the path of any of its core points, so between two evaluations at s and t
+    such a point has moved at most O_b(t) - O_b(s).  When the group was apart at s with
+    gap(s) (a lower bound on its feature distance minus the radii),
+    gap_ref = gap(s) + O_i(s) + O_j(s), and gap(t) >= gap_ref - O_i(t) - O_j(t) > 0
+    proves it still apart at t: it has no history (kind 0, fn 0), its evaluation would
+    write nothing, so it is left out.  gap_ref is -inf for touching groups, after every
+    rebuild and when no useful bound is known."""
+    return c.gap_ref[g] > _travel_sum(geo, c, travel, g, 0) * (1.0 + 1.0e-12) + 1.0e-15
+
+
+@njit(cache=True, _nrt=False, inline='always')
 def _evaluate_group(geo, law, st, c, feats, dt, travel, skip, flags, g):
-    # Skipping apart groups.  O_b(t) = travel[b, 0], the odometer of body b, bounds the
-    # length of the path of any of its core points, so between two evaluations at s and t
-    # such a point has moved at most O_b(t) - O_b(s).  When the group was apart at s with
-    # gap(s) (a lower bound on its feature distance minus the radii),
-    # gap_ref = gap(s) + O_i(s) + O_j(s), and gap(t) >= gap_ref - O_i(t) - O_j(t) > 0
-    # proves it still apart at t: it has no history (kind 0, fn 0), its evaluation would
-    # write nothing, so it is left out.  gap_ref is -inf for touching groups, after every
-    # rebuild and when no useful bound is known.
-    if skip and c.gap_ref[g] > -math.inf:
-        if c.gap_ref[g] > _travel_sum(geo, c, travel, g, 0) * (1.0 + 1.0e-12) + 1.0e-15:
-            return
-    # a bound is useful_gap computing only when it exceeds a step's travel (else it would not skip the next step)
+    # a gap bound is worth computing only when it exceeds a step's travel (else it would
+    # not skip even the next step)
     step_sum = _travel_sum(geo, c, travel, g, 1) if skip else math.inf
     if c.side[g] == SIDE_EDGE_EDGE:
         kind, h, px, py, pz, nx, ny, nz, gap, lost = edge_group_contact(c, g, geo, st.world_vertices,
@@ -684,7 +703,7 @@ def _displacement_and_step(geo, st, ref_pos, ref_quat, dt, b):
 
 @njit(cache=True, _nrt=False)
 def advance(geo, law, st, c, feats, body_start, body_groups, ref_pos, ref_quat, gravity, dt, skin,
-            n_steps, counts, flags, moved, travel, skip, active, parallel):
+            n_steps, counts, flags, moved, travel, skip, work, active, parallel):
     """Run up to n_steps steps; counts[0] is the step counter.
 
     parallel: run the kernels on all threads (useful_gap it from a few dozen bodies;
@@ -704,7 +723,7 @@ def advance(geo, law, st, c, feats, body_start, body_groups, ref_pos, ref_quat, 
     limit = 0.5 * skin
     for s in range(n_steps):
         drift(geo, st, dt, parallel)
-        evaluate_contacts(geo, law, st, c, feats, dt, travel, skip, flags, parallel)
+        evaluate_contacts(geo, law, st, c, feats, dt, travel, skip, flags, work, parallel)
         accumulate_forces(geo, st, c, body_start, body_groups, parallel)
         kick_and_check(geo, st, gravity, dt, flags, ref_pos, ref_quat, moved, travel, parallel)
         counts[0] += 1
@@ -718,9 +737,9 @@ def advance(geo, law, st, c, feats, body_start, body_groups, ref_pos, ref_quat, 
 
 
 @njit(cache=True, _nrt=False)
-def initial_forces(geo, law, st, c, feats, body_start, body_groups, gravity, flags, travel, parallel):
+def initial_forces(geo, law, st, c, feats, body_start, body_groups, gravity, flags, travel, work, parallel):
     """Contacts, forces and accelerations at t = 0 (contacts start with no history; every
     group evaluated)."""
-    evaluate_contacts(geo, law, st, c, feats, 0.0, travel, False, flags, parallel)
+    evaluate_contacts(geo, law, st, c, feats, 0.0, travel, False, flags, work, parallel)
     accumulate_forces(geo, st, c, body_start, body_groups, parallel)
     kick(geo, st, gravity, 0.0, False, flags, parallel)

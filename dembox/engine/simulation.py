@@ -87,6 +87,8 @@ class Simulation:
         #: per free body: the odometer (a bound on the path length of its core points since
         #: the last rebuild, m) and the last step's displacement bound (loop.evaluate_contacts)
         self.travel = np.zeros((max(model.nfree, 1), 2))
+        #: scratch of the contact evaluation, one entry per contact group
+        self.work = np.zeros(0, np.int64)
         #: leave out the contact groups proven apart (exact: the same result either way)
         self.skip_apart = True
         self.dt = model.time_step.dt
@@ -116,7 +118,8 @@ class Simulation:
             self.active[index[name]] = 0
         self.rebuild(removing_supports=True)
         loop.initial_forces(self.model.geometry, self.law, self.state, self.contacts_, self.features,
-                            self.body_start, self.body_groups, self.model.gravity, self.flags, self.travel, self.parallel)
+                            self.body_start, self.body_groups, self.model.gravity, self.flags, self.travel, self.work,
+                            self.parallel)
 
     def set_law(self, law) -> None:
         """Contact parameters from now on (a stage's overrides); histories are kept."""
@@ -159,6 +162,7 @@ class Simulation:
         deep_old = (old.kind != 0) & (old.overlap > rsum_old)
         lost = neighbors.transfer_history(old, old.body_i.shape[0], new, self.law, geo, self.energy_acc)
         self.contacts_ = new
+        self.work = np.empty(new.body_i.shape[0], np.int64)
         self.features = Features(ftype=f_type, findex=f_index)
         self.body_start, self.body_groups = neighbors.body_group_lists(self.model.nbody, g_i, g_j)
         self.ref_pos[...] = st.pos
@@ -182,7 +186,8 @@ class Simulation:
         st.angvel_half[...] = st.angvel
         self.rebuild()
         loop.initial_forces(geo, self.law, st, self.contacts_, self.features, self.body_start,
-                            self.body_groups, self.model.gravity, self.flags, self.travel, self.parallel)
+                            self.body_groups, self.model.gravity, self.flags, self.travel, self.work,
+                            self.parallel)
         self._check_flags()
         self.initial_energy = self.energies()
 
@@ -218,8 +223,8 @@ class Simulation:
             status, done = loop.advance(m.geometry, self.law, self.state, self.contacts_, self.features,
                                         self.body_start, self.body_groups, self.ref_pos, self.ref_quat,
                                         m.gravity, self.dt, self.skin, remaining, self.counts,
-                                        self.flags, self.moved, self.travel, self.skip_apart, self.active,
-                                        self.parallel)
+                                        self.flags, self.moved, self.travel, self.skip_apart, self.work,
+                                        self.active, self.parallel)
             remaining -= done
             if status in (loop.STATUS_NONFINITE, loop.STATUS_LOST_CONTACT):
                 self._check_flags()
@@ -456,6 +461,7 @@ class Simulation:
             # displacement since the rebuild: no gap is known
             fields["gap_ref"] = np.full(fields["body_i"].shape[0], -np.inf)
         self.contacts_ = Contacts(**fields)
+        self.work = np.empty(self.contacts_.body_i.shape[0], np.int64)
         findex = np.array(ckpt["feature_index"], np.int64)
         ftype = np.array(ckpt["feature_type"], np.int64)
         if int(ckpt.get("feature_index_space", FEATURE_INDEX_BODY)) == FEATURE_INDEX_BODY:
