@@ -39,6 +39,13 @@ Contacts = namedtuple("Contacts", [
     "kind", "fn", "ft", "overlap", "point", "normal", "force", "diss_normal", "diss_friction", "gap_ref"])
 #: the candidate features of the other body listed for each vertex group
 Features = namedtuple("Features", ["ftype", "findex"])
+#: the contact groups in blocks of one (body_i, body_j) each (the groups are sorted by
+#: (i, j, key): a block is a contiguous range start[p]:start[p + 1]); derived from the
+#: groups at every rebuild and restore, never stored.  gap_ref: the smallest of the block's
+#: groups' gap_ref (the whole block is left out while it proves the pair apart); touching:
+#: the block's touching groups after the last evaluation (the force sums skip blocks with
+#: none); body_start / body_pairs: CSR of the blocks of each body, in increasing order
+Pairs = namedtuple("Pairs", ["start", "body_i", "body_j", "gap_ref", "touching", "body_start", "body_pairs"])
 
 #: state arrays written to checkpoints (all of them are needed to resume bit for bit)
 STATE_FIELDS = ("pos", "quat", "vel", "angvel", "angmom", "acc", "angacc", "force", "torque")

@@ -108,9 +108,10 @@ def step_phases(sim, n_steps: int) -> dict:
         t0 = time.perf_counter()
         loop.drift(geo, st, sim.dt, par)
         t1 = time.perf_counter()
-        loop.evaluate_contacts(geo, law, st, c, f, sim.dt, sim.travel, sim.skip_apart, sim.flags, sim.work, par)
+        loop.evaluate_contacts(geo, law, st, c, f, sim.dt, sim.travel, sim.skip_apart, sim.flags, sim.pairs, sim.work,
+                               par)
         t2 = time.perf_counter()
-        loop.accumulate_forces(geo, st, c, sim.body_start, sim.body_groups, par)
+        loop.accumulate_forces(geo, st, c, sim.pairs, par)
         t3 = time.perf_counter()
         loop.kick_and_check(geo, st, sim.model.gravity, sim.dt, sim.flags, sim.ref_pos, sim.ref_quat,
                             sim.moved, sim.travel, par)

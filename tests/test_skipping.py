@@ -118,3 +118,41 @@ def test_checkpoints_without_gap_bounds_resume_the_same_run():
     sa, sb = _state(a), _state(b)
     for k in sa:
         assert sa[k].tobytes() == sb[k].tobytes(), k
+
+
+def test_pair_blocks_summarise_their_groups_and_sum_forces_in_group_order():
+    """After a settling heap: every pair block is a maximal run of one (i, j); its gap_ref
+    is the smallest of its groups' and its touching count theirs (so a block passed over
+    whole holds no group that would be evaluated or summed); and the force on every body
+    is, bit for bit, the sum over its touching groups in increasing group order."""
+    sim = _settled_heap()
+    c, p = sim.contacts_, sim.pairs
+    n = len(p.body_i)
+    assert p.start[0] == 0 and p.start[-1] == len(c.body_i) and n > 10
+    passed_over = 0
+    nfree = sim.model.nfree
+    for k in range(n):
+        g = np.arange(p.start[k], p.start[k + 1])
+        assert g.size > 0 and np.all(c.body_i[g] == p.body_i[k]) and np.all(c.body_j[g] == p.body_j[k])
+        if k + 1 < n:
+            assert (p.body_i[k], p.body_j[k]) != (p.body_i[k + 1], p.body_j[k + 1])
+        assert p.gap_ref[k] == np.min(c.gap_ref[g]), k
+        assert p.touching[k] == np.count_nonzero(c.kind[g]), k
+        j = p.body_j[k]
+        osum = sim.travel[p.body_i[k], 0] + (sim.travel[j, 0] if j < nfree else 0.0)
+        passed_over += p.gap_ref[k] > osum
+    assert passed_over > 0.2 * n, (passed_over, n)    # whole blocks are passed over in a pile
+    st = sim.state
+    for b in range(nfree):
+        f = np.zeros(3)
+        t = np.zeros(3)
+        for g in np.flatnonzero(((c.body_i == b) | (c.body_j == b)) & (c.kind != 0)):
+            s = 1.0 if c.body_i[g] == b else -1.0
+            F = s * c.force[g]
+            r = c.point[g] - st.pos[b]
+            for k in range(3):          # the kernel's order of operations, component by component
+                f[k] += F[k]
+            t[0] += r[1] * F[2] - r[2] * F[1]
+            t[1] += r[2] * F[0] - r[0] * F[2]
+            t[2] += r[0] * F[1] - r[1] * F[0]
+        assert f.tobytes() == st.force[b].tobytes() and t.tobytes() == st.torque[b].tobytes(), b

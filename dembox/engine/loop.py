@@ -18,8 +18,8 @@ itself does not.
 
 Parallel and deterministic: bodies and contact groups are processed with
 numba.prange (in fixed chunks), each writing only its own slots; the forces on a body are summed
-over its contact groups in a fixed order (the body's group list), so results
-do not depend on the number of threads.
+over its contact groups in a fixed order (its pair blocks in increasing order,
+model.Pairs), so results do not depend on the number of threads.
 """
 import math
 
@@ -382,42 +382,67 @@ def _vertex_gap(bx, by, bz, feats, start, stop, geo, dist, rsum, useful_gap):
     return gap if gap > useful_gap else -math.inf
 
 
+#: pair blocks per chunk of the contact evaluation (about 25 groups each in a brick pile)
+PAIR_CHUNK = 8
+
+
 @njit(cache=True, _nrt=False)
-def _evaluate_range(geo, law, st, c, feats, dt, travel, skip, flags, work, start, stop):
-    if not skip:
-        for g in range(start, stop):
-            _evaluate_group(geo, law, st, c, feats, dt, travel, skip, flags, g)
-        return
-    # two passes: a lean loop lists the groups not proven apart in work[start:], then only
-    # these go through the (large, inlined) evaluation; one loop with the test inside the
-    # evaluation cost 4-5 times more per skipped group
-    m = start
-    for g in range(start, stop):
-        if not _proven_apart(geo, c, travel, g):
-            work[m] = g
-            m += 1
-    for q in range(start, m):
+def _evaluate_range(geo, law, st, c, feats, dt, travel, skip, flags, pairs, work, start, stop):
+    """The groups of pair blocks start:stop.  Two passes: a lean loop lists the groups not
+    proven apart in work (from the block's first group on), then only these go through
+    the (large, inlined) evaluation; one loop with the test inside the evaluation cost
+    4-5 times more per skipped group.  A block whose smallest gap_ref proves the pair
+    apart is passed over whole; the blocks evaluated get their summaries anew."""
+    first = pairs.start[start]
+    m = first
+    for p in range(start, stop):
+        if skip:
+            limit = _apart_limit(geo, pairs, travel, p)
+            if pairs.gap_ref[p] > limit:
+                continue
+            for g in range(pairs.start[p], pairs.start[p + 1]):
+                if not c.gap_ref[g] > limit:
+                    work[m] = g
+                    m += 1
+        else:
+            for g in range(pairs.start[p], pairs.start[p + 1]):
+                work[m] = g
+                m += 1
+    for q in range(first, m):
         _evaluate_group(geo, law, st, c, feats, dt, travel, skip, flags, work[q])
+    for p in range(start, stop):
+        # (travel is not changed by the evaluation: the same test as above)
+        if skip and pairs.gap_ref[p] > _apart_limit(geo, pairs, travel, p):
+            continue
+        low = math.inf
+        touching = 0
+        for g in range(pairs.start[p], pairs.start[p + 1]):
+            low = min(low, c.gap_ref[g])
+            if c.kind[g] != KIND_NONE:
+                touching += 1
+        pairs.gap_ref[p] = low
+        pairs.touching[p] = touching
 
 
 @njit(cache=True, parallel=True, _nrt=False)
-def evaluate_contacts(geo, law, st, c, feats, dt, travel, skip, flags, work, parallel):
+def evaluate_contacts(geo, law, st, c, feats, dt, travel, skip, flags, pairs, work, parallel):
     """Contact geometry and forces of every group (Eqs. 1-4), history updated in place.
 
     travel[b, 0]: free body b's odometer, a bound on the length of the path of any of its
     core points (kick_and_check adds the next step's displacement bound to it), and
     travel[b, 1] the last step's bound.  skip: leave out the groups proven apart (see
-    _proven_apart); False evaluates every group, with the same result.  work: scratch of
-    one entry per group.
+    _apart_limit), and the pair blocks all of whose groups are; False evaluates every
+    group, with the same result.  pairs: the groups' pair blocks (model.Pairs; their
+    summaries are updated); work: scratch of one entry per group.
     flags[i] = FLAG_LOST for the free body i of a group whose deep contact could not be
     followed (vertex_group_contact); other entries are left as they are."""
-    n = c.body_i.shape[0]
+    n = pairs.body_i.shape[0]
     if parallel:
-        for k in prange(n_chunks(n)):
-            _evaluate_range(geo, law, st, c, feats, dt, travel, skip, flags, work, k * CHUNK,
-                            min(n, (k + 1) * CHUNK))
+        for k in prange((n + PAIR_CHUNK - 1) // PAIR_CHUNK):
+            _evaluate_range(geo, law, st, c, feats, dt, travel, skip, flags, pairs, work, k * PAIR_CHUNK,
+                            min(n, (k + 1) * PAIR_CHUNK))
     else:
-        _evaluate_range(geo, law, st, c, feats, dt, travel, skip, flags, work, 0, n)
+        _evaluate_range(geo, law, st, c, feats, dt, travel, skip, flags, pairs, work, 0, n)
 
 
 @njit(cache=True, _nrt=False, inline='always')
@@ -428,8 +453,9 @@ def _travel_sum(geo, c, travel, g, column):
 
 
 @njit(cache=True, _nrt=False, inline='always')
-def _proven_apart(geo, c, travel, g):
-    """Whether group g is proven apart, so that its evaluation can be left out.
+def _apart_limit(geo, pairs, travel, p):
+    """The gap_ref above which a group of pair block p is proven apart, so that its
+    evaluation can be left out.
 
     O_b(t) = travel[b, 0], the odometer of body b, bounds the
     length of the path of any of its core points, so between two evaluations at s and t
@@ -438,8 +464,11 @@ def _proven_apart(geo, c, travel, g):
     gap_ref = gap(s) + O_i(s) + O_j(s), and gap(t) >= gap_ref - O_i(t) - O_j(t) > 0
     proves it still apart at t: it has no history (kind 0, fn 0), its evaluation would
     write nothing, so it is left out.  gap_ref is -inf for touching groups, after every
-    rebuild and when no useful bound is known."""
-    return c.gap_ref[g] > _travel_sum(geo, c, travel, g, 0) * (1.0 + 1.0e-12) + 1.0e-15
+    rebuild and when no useful bound is known.  The limit is O_i(t) + O_j(t) with a
+    relative and an absolute margin for the rounding of the sums."""
+    j = pairs.body_j[p]
+    total = travel[pairs.body_i[p], 0] + (travel[j, 0] if j < geo.nfree else 0.0)
+    return total * (1.0 + 1.0e-12) + 1.0e-15
 
 
 @njit(cache=True, _nrt=False, inline='always')
@@ -535,43 +564,48 @@ def _evaluate_group(geo, law, st, c, feats, dt, travel, skip, flags, g):
 
 
 @njit(cache=True, _nrt=False)
-def _accumulate_range(geo, st, c, body_start, body_groups, start, stop):
+def _accumulate_range(geo, st, c, pairs, start, stop):
     for b in range(start, stop):
-        _accumulate_body(geo, st, c, body_start, body_groups, b)
+        _accumulate_body(geo, st, c, pairs, b)
 
 
 @njit(cache=True, parallel=True, _nrt=False)
-def accumulate_forces(geo, st, c, body_start, body_groups, parallel):
-    """Force and torque on every free body, summed over its groups in list order."""
+def accumulate_forces(geo, st, c, pairs, parallel):
+    """Force and torque on every free body, summed over its groups in increasing order
+    (its pair blocks in increasing order, the groups of each in order), passing over
+    the blocks with no touching group."""
     n = geo.nfree
     if parallel:
         for k in prange(n_chunks(n)):
-            _accumulate_range(geo, st, c, body_start, body_groups, k * CHUNK, min(n, (k + 1) * CHUNK))
+            _accumulate_range(geo, st, c, pairs, k * CHUNK, min(n, (k + 1) * CHUNK))
     else:
-        _accumulate_range(geo, st, c, body_start, body_groups, 0, n)
+        _accumulate_range(geo, st, c, pairs, 0, n)
 
 
 @njit(cache=True, _nrt=False, inline='always')
-def _accumulate_body(geo, st, c, body_start, body_groups, b):
+def _accumulate_body(geo, st, c, pairs, b):
     fx = fy = fz = 0.0
     mx = my = mz = 0.0
-    for k in range(body_start[b], body_start[b + 1]):
-        g = body_groups[k]
-        if c.kind[g] == KIND_NONE:
+    for k in range(pairs.body_start[b], pairs.body_start[b + 1]):
+        p = pairs.body_pairs[k]
+        if pairs.touching[p] == 0:
             continue
-        s = 1.0 if c.body_i[g] == b else -1.0
-        Fx = s * c.force[g, 0]
-        Fy = s * c.force[g, 1]
-        Fz = s * c.force[g, 2]
-        rx = c.point[g, 0] - st.pos[b, 0]
-        ry = c.point[g, 1] - st.pos[b, 1]
-        rz = c.point[g, 2] - st.pos[b, 2]
-        fx += Fx
-        fy += Fy
-        fz += Fz
-        mx += ry * Fz - rz * Fy
-        my += rz * Fx - rx * Fz
-        mz += rx * Fy - ry * Fx
+        s = 1.0 if pairs.body_i[p] == b else -1.0
+        for g in range(pairs.start[p], pairs.start[p + 1]):
+            if c.kind[g] == KIND_NONE:
+                continue
+            Fx = s * c.force[g, 0]
+            Fy = s * c.force[g, 1]
+            Fz = s * c.force[g, 2]
+            rx = c.point[g, 0] - st.pos[b, 0]
+            ry = c.point[g, 1] - st.pos[b, 1]
+            rz = c.point[g, 2] - st.pos[b, 2]
+            fx += Fx
+            fy += Fy
+            fz += Fz
+            mx += ry * Fz - rz * Fy
+            my += rz * Fx - rx * Fz
+            mz += rx * Fy - ry * Fx
     st.force[b, 0] = fx
     st.force[b, 1] = fy
     st.force[b, 2] = fz
@@ -702,7 +736,7 @@ def _displacement_and_step(geo, st, ref_pos, ref_quat, dt, b):
 
 
 @njit(cache=True, _nrt=False)
-def advance(geo, law, st, c, feats, body_start, body_groups, ref_pos, ref_quat, gravity, dt, skin,
+def advance(geo, law, st, c, feats, pairs, ref_pos, ref_quat, gravity, dt, skin,
             n_steps, counts, flags, moved, travel, skip, work, active, parallel):
     """Run up to n_steps steps; counts[0] is the step counter.
 
@@ -723,8 +757,8 @@ def advance(geo, law, st, c, feats, body_start, body_groups, ref_pos, ref_quat, 
     limit = 0.5 * skin
     for s in range(n_steps):
         drift(geo, st, dt, parallel)
-        evaluate_contacts(geo, law, st, c, feats, dt, travel, skip, flags, work, parallel)
-        accumulate_forces(geo, st, c, body_start, body_groups, parallel)
+        evaluate_contacts(geo, law, st, c, feats, dt, travel, skip, flags, pairs, work, parallel)
+        accumulate_forces(geo, st, c, pairs, parallel)
         kick_and_check(geo, st, gravity, dt, flags, ref_pos, ref_quat, moved, travel, parallel)
         counts[0] += 1
         for b in range(nfree):
@@ -737,9 +771,9 @@ def advance(geo, law, st, c, feats, body_start, body_groups, ref_pos, ref_quat, 
 
 
 @njit(cache=True, _nrt=False)
-def initial_forces(geo, law, st, c, feats, body_start, body_groups, gravity, flags, travel, work, parallel):
+def initial_forces(geo, law, st, c, feats, pairs, gravity, flags, travel, work, parallel):
     """Contacts, forces and accelerations at t = 0 (contacts start with no history; every
     group evaluated)."""
-    evaluate_contacts(geo, law, st, c, feats, 0.0, travel, False, flags, work, parallel)
-    accumulate_forces(geo, st, c, body_start, body_groups, parallel)
+    evaluate_contacts(geo, law, st, c, feats, 0.0, travel, False, flags, pairs, work, parallel)
+    accumulate_forces(geo, st, c, pairs, parallel)
     kick(geo, st, gravity, 0.0, False, flags, parallel)

@@ -623,23 +623,49 @@ def build_groups(geo, pos, rot, wv, skin, pair_i, pair_j, workspace=None):
 
 
 @njit(cache=True)
-def body_group_lists(nbody, g_i, g_j):
-    """CSR of the groups touching each body, in increasing group order (fixed summation order)."""
+def pair_blocks(nbody, g_i, g_j, gap_ref, kind):
+    """The groups' (body_i, body_j) blocks (model.Pairs) as arrays: (start, body_i, body_j,
+    gap_ref, touching, body_start, body_pairs).  The groups must be sorted by (i, j, key);
+    body_pairs lists each body's blocks in increasing order, so that a body's groups read
+    block after block come in increasing group order (the fixed summation order)."""
     G = g_i.shape[0]
-    counts = np.zeros(nbody + 1, np.int64)
+    n = 0
     for g in range(G):
-        counts[g_i[g] + 1] += 1
-        counts[g_j[g] + 1] += 1
+        if g == 0 or g_i[g] != g_i[g - 1] or g_j[g] != g_j[g - 1]:
+            n += 1
+    start = np.empty(n + 1, np.int64)
+    body_i = np.empty(n, np.int64)
+    body_j = np.empty(n, np.int64)
+    p = -1
+    for g in range(G):
+        if g == 0 or g_i[g] != g_i[g - 1] or g_j[g] != g_j[g - 1]:
+            p += 1
+            start[p] = g
+            body_i[p] = g_i[g]
+            body_j[p] = g_j[g]
+    start[n] = G
+    block_gap = np.empty(n)
+    touching = np.zeros(n, np.int64)
+    counts = np.zeros(nbody + 1, np.int64)
+    for p in range(n):
+        low = math.inf
+        for g in range(start[p], start[p + 1]):
+            low = min(low, gap_ref[g])
+            if kind[g] != 0:
+                touching[p] += 1
+        block_gap[p] = low
+        counts[body_i[p] + 1] += 1
+        counts[body_j[p] + 1] += 1
     for b in range(nbody):
         counts[b + 1] += counts[b]
     fill = counts[:-1].copy()
     lists = np.empty(counts[nbody], np.int64)
-    for g in range(G):
-        lists[fill[g_i[g]]] = g
-        fill[g_i[g]] += 1
-        lists[fill[g_j[g]]] = g
-        fill[g_j[g]] += 1
-    return counts, lists
+    for p in range(n):
+        lists[fill[body_i[p]]] = p
+        fill[body_i[p]] += 1
+        lists[fill[body_j[p]]] = p
+        fill[body_j[p]] += 1
+    return start, body_i, body_j, block_gap, touching, counts, lists
 
 
 @njit(cache=True, _nrt=False)

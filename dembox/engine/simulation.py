@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..model import CONTACT_FIELDS, STATE_FIELDS, Contacts, Features, Model, State
+from ..model import CONTACT_FIELDS, STATE_FIELDS, Contacts, Features, Model, Pairs, State
 from . import loop, neighbors
 from .detection import KIND_NAMES
 
@@ -75,8 +75,7 @@ class Simulation:
             world_normals=np.zeros((nf, 3)))
         self.contacts_ = empty_contacts(0)
         self.features = Features(ftype=np.zeros(0, np.int64), findex=np.zeros(0, np.int64))
-        self.body_start = np.zeros(nb + 1, np.int64)
-        self.body_groups = np.zeros(0, np.int64)
+        self.pairs = self._pairs_of(self.contacts_)
         self.ref_pos = np.zeros((nb, 3))
         self.ref_quat = np.zeros((nb, 4))
         # counts = [step, rebuilds]
@@ -108,6 +107,10 @@ class Simulation:
         self.law = model.law
         self.group_workspace = neighbors.GroupWorkspace()
 
+    def _pairs_of(self, c: Contacts) -> Pairs:
+        """The pair blocks of the contact groups c (model.Pairs), with their summaries."""
+        return Pairs(*neighbors.pair_blocks(self.model.nbody, c.body_i, c.body_j, c.gap_ref, c.kind))
+
     # ------------------------------------------------------------------ scene changes
     def remove_supports(self, names) -> None:
         """Take supports out of the scene (their contacts open at once)."""
@@ -118,8 +121,7 @@ class Simulation:
             self.active[index[name]] = 0
         self.rebuild(removing_supports=True)
         loop.initial_forces(self.model.geometry, self.law, self.state, self.contacts_, self.features,
-                            self.body_start, self.body_groups, self.model.gravity, self.flags, self.travel, self.work,
-                            self.parallel)
+                            self.pairs, self.model.gravity, self.flags, self.travel, self.work, self.parallel)
 
     def set_law(self, law) -> None:
         """Contact parameters from now on (a stage's overrides); histories are kept."""
@@ -164,7 +166,7 @@ class Simulation:
         self.contacts_ = new
         self.work = np.empty(new.body_i.shape[0], np.int64)
         self.features = Features(ftype=f_type, findex=f_index)
-        self.body_start, self.body_groups = neighbors.body_group_lists(self.model.nbody, g_i, g_j)
+        self.pairs = self._pairs_of(new)
         self.ref_pos[...] = st.pos
         self.ref_quat[...] = st.quat
         self.travel[:, 0] = 0.0              # the new groups know no gap yet (gap_ref = -inf)
@@ -185,9 +187,8 @@ class Simulation:
         loop.update_world_geometry(geo, st, 0, self.model.nbody)
         st.angvel_half[...] = st.angvel
         self.rebuild()
-        loop.initial_forces(geo, self.law, st, self.contacts_, self.features, self.body_start,
-                            self.body_groups, self.model.gravity, self.flags, self.travel, self.work,
-                            self.parallel)
+        loop.initial_forces(geo, self.law, st, self.contacts_, self.features, self.pairs,
+                            self.model.gravity, self.flags, self.travel, self.work, self.parallel)
         self._check_flags()
         self.initial_energy = self.energies()
 
@@ -221,7 +222,7 @@ class Simulation:
                                         self.moved, self.parallel)
         while remaining > 0:
             status, done = loop.advance(m.geometry, self.law, self.state, self.contacts_, self.features,
-                                        self.body_start, self.body_groups, self.ref_pos, self.ref_quat,
+                                        self.pairs, self.ref_pos, self.ref_quat,
                                         m.gravity, self.dt, self.skin, remaining, self.counts,
                                         self.flags, self.moved, self.travel, self.skip_apart, self.work,
                                         self.active, self.parallel)
@@ -467,8 +468,7 @@ class Simulation:
         if int(ckpt.get("feature_index_space", FEATURE_INDEX_BODY)) == FEATURE_INDEX_BODY:
             findex = body_to_shape_features(self.model.geometry, self.contacts_, ftype, findex)
         self.features = Features(ftype=ftype, findex=findex)
-        self.body_start, self.body_groups = neighbors.body_group_lists(
-            self.model.nbody, self.contacts_.body_i, self.contacts_.body_j)
+        self.pairs = self._pairs_of(self.contacts_)
         self.ref_pos[...] = ckpt["ref_pos"]
         self.ref_quat[...] = ckpt["ref_quat"]
         self.travel[...] = ckpt["travel"] if "travel" in ckpt else 0.0
