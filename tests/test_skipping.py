@@ -156,3 +156,86 @@ def test_pair_blocks_summarise_their_groups_and_sum_forces_in_group_order():
             t[1] += r[2] * F[0] - r[0] * F[2]
             t[2] += r[0] * F[1] - r[1] * F[0]
         assert f.tobytes() == st.force[b].tobytes() and t.tobytes() == st.torque[b].tobytes(), b
+
+
+def _rotation(axis, angle):
+    axis = axis / np.linalg.norm(axis)
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
+
+
+def _interior(a0, a1, b0, b1):
+    """Whether the closest points of the two segments' lines are interior to both."""
+    d1, d2, r = a1 - a0, b1 - b0, a0 - b0
+    a, e, b, c, f = d1 @ d1, d2 @ d2, d1 @ d2, d1 @ r, d2 @ r
+    denom = a * e - b * b
+    if denom <= 1e-10 * a * e:
+        return False
+    s = (b * f - c * e) / denom
+    t = (a * f - b * c) / denom
+    return 0.0 < s < 1.0 and 0.0 < t < 1.0
+
+
+def _margin_violations(factor, n_configs=600, motions=4, seed=5):
+    """Edge pairs near a crossing (the lines' closest points at -0.3..1.3 of each edge,
+    0-4 mm apart), each moved `motions` times along screw paths (rotation about an axis
+    through a point within 2 cm, plus a translation) whose path lengths, summed over the
+    two edges' points, are `factor` times edge_interior_margin; returns (configurations
+    with a margin, paths on which the closest points became interior at one of 24
+    instants)."""
+    from collections import namedtuple
+
+    from dembox.engine.detection import edge_interior_margin
+    G = namedtuple("G", ["edges"])
+    geo = G(edges=np.array([[0, 1], [2, 3]], np.int64))
+    rng = np.random.default_rng(seed)
+    with_margin = bad = 0
+    for _ in range(n_configs):
+        u = rng.normal(size=3)
+        u /= np.linalg.norm(u)
+        v = rng.normal(size=3)
+        v -= (v @ u) * u * rng.uniform(0.0, 1.0)      # any angle, a few near parallel
+        v /= np.linalg.norm(v)
+        la, lb = rng.uniform(0.008, 0.031, 2)
+        n = np.cross(u, v)
+        n /= np.linalg.norm(n)
+        s_star, t_star = rng.uniform(-0.3, 1.3, 2)
+        a0 = rng.normal(size=3) * 0.01
+        b0 = a0 + s_star * la * u + rng.uniform(0, 0.004) * n - t_star * lb * v
+        wv = np.array([a0, a0 + la * u, b0, b0 + lb * v])
+        margin = edge_interior_margin(0, 1, geo, wv)
+        if margin <= 0.0:
+            continue
+        with_margin += 1
+        assert not _interior(*wv), "a margin while interior"
+        for _ in range(motions):
+            total = factor * margin
+            share = rng.uniform(0, 1)
+            moved = []
+            for pts, delta in ((wv[:2], share * total), (wv[2:], (1 - share) * total)):
+                centre = pts.mean(axis=0) + rng.normal(size=3) * 0.01
+                axis = rng.normal(size=3)
+                reach = max(np.linalg.norm(np.cross(p - centre, axis / np.linalg.norm(axis))) for p in pts)
+                rot_part = rng.uniform(0, 1) * delta
+                angle = rot_part / max(reach, 1e-12)          # path of a point <= |T| + angle * reach
+                shift = rng.normal(size=3)
+                shift *= (delta - rot_part) / np.linalg.norm(shift)
+                moved.append((pts, centre, axis, angle, shift))
+            for lam in np.linspace(0, 1, 24)[1:]:
+                now = [centre + (pts - centre) @ _rotation(axis, lam * angle).T + lam * shift
+                       for pts, centre, axis, angle, shift in moved]
+                if _interior(now[0][0], now[0][1], now[1][0], now[1][1]):
+                    bad += 1
+                    break
+    return with_margin, bad
+
+
+def test_edge_interior_margin_holds_along_any_path_within_it():
+    """edge_interior_margin (the travel before two edges' closest points can become
+    interior to both) against random screw motions: none with the travel within the
+    margin makes them interior, while travels 10 times the margin do (the bound is
+    not vacuous: within a factor 10 of the motions that break it; 3 already does, rarely)."""
+    with_margin, bad = _margin_violations(0.999)
+    assert with_margin > 150 and bad == 0, (with_margin, bad)
+    _, bad_far = _margin_violations(10.0)
+    assert bad_far > 20, bad_far

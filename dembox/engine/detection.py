@@ -418,3 +418,82 @@ def segment_distance(ea, eb, geo, wv):
     dy = pay + s * d1y - (pby + t * d2y)
     dz = paz + s * d1z - (pbz + t * d2z)
     return math.sqrt(dx * dx + dy * dy + dz * dz)
+
+
+#: edges closer to parallel than this (sine of their angle) get no interior margin: the
+#: bound falls as the sine squared, and the closest points are ill-conditioned there
+MARGIN_MIN_SIN = 0.05
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def _side_margin(x0x, x0y, x0z, x1x, x1y, x1z, px, py, pz, mx, my, mz, qx, qy, qz, rx, ry, rz,
+                 k_rot, pad):
+    """Part of edge_interior_margin: the endpoints x0, x1 of one edge against the plane
+    through the other edge [q, r] with unit normal m.  When both are on one side (the
+    closest points cannot be interior to the first edge), the travel D below which
+    neither crosses: min over the endpoints of (h - pad) / (1 + k_rot |x - p|), h the
+    plane distance and p the point of [q, r] closest to x; 0 when they are on both
+    sides or within pad of the plane."""
+    h0 = (x0x - px) * mx + (x0y - py) * my + (x0z - pz) * mz
+    h1 = (x1x - px) * mx + (x1y - py) * my + (x1z - pz) * mz
+    if h0 < 0.0 and h1 < 0.0:
+        h0 = -h0
+        h1 = -h1
+    elif h0 < 0.0 or h1 < 0.0:
+        return 0.0
+    out = math.inf
+    for k in range(2):
+        hx, hy, hz, h = (x0x, x0y, x0z, h0) if k == 0 else (x1x, x1y, x1z, h1)
+        if h <= pad:
+            return 0.0
+        t = closest_on_segment(hx, hy, hz, qx, qy, qz, rx, ry, rz)
+        ex = hx - (qx + t * (rx - qx))
+        ey = hy - (qy + t * (ry - qy))
+        ez = hz - (qz + t * (rz - qz))
+        out = min(out, (h - pad) / (1.0 + k_rot * math.sqrt(ex * ex + ey * ey + ez * ez)))
+    return out
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def edge_interior_margin(ea, eb, geo, wv):
+    """A travel D (the growth of the two bodies' odometers, summed) below which the
+    closest points of the edges ea and eb cannot become interior to both (so that the
+    edge-edge group reports no contact whatever the distance); 0 when they may be
+    interior now or soon, or the edges are near parallel.  docs/physics.md, "Work
+    skipped", gives the proof: for non-parallel lines the closest point of ea is interior
+    iff ea's endpoints lie strictly on both sides of the plane through eb and the common
+    normal (and symmetrically); an endpoint x at distance h from that plane cannot cross
+    it while D (1 + 8 W |x - p| / sin(theta)) < h, W = 1/|ea| + 1/|eb|, p the point of eb
+    closest to x, as long as D <= sin(theta) / (4 W) (the sine of the edges' angle stays
+    above half its value).  A pad of 1e-9 of the edge lengths keeps the rounding of the
+    later evaluation on the proven side."""
+    a0 = geo.edges[ea, 0]
+    a1 = geo.edges[ea, 1]
+    b0 = geo.edges[eb, 0]
+    b1 = geo.edges[eb, 1]
+    pax, pay, paz = wv[a0, 0], wv[a0, 1], wv[a0, 2]
+    qax, qay, qaz = wv[a1, 0], wv[a1, 1], wv[a1, 2]
+    pbx, pby, pbz = wv[b0, 0], wv[b0, 1], wv[b0, 2]
+    qbx, qby, qbz = wv[b1, 0], wv[b1, 1], wv[b1, 2]
+    la = math.sqrt((qax - pax) ** 2 + (qay - pay) ** 2 + (qaz - paz) ** 2)
+    lb = math.sqrt((qbx - pbx) ** 2 + (qby - pby) ** 2 + (qbz - pbz) ** 2)
+    if la <= 0.0 or lb <= 0.0:
+        return 0.0
+    ux, uy, uz = (qax - pax) / la, (qay - pay) / la, (qaz - paz) / la
+    vx, vy, vz = (qbx - pbx) / lb, (qby - pby) / lb, (qbz - pbz) / lb
+    nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+    sin = math.sqrt(nx * nx + ny * ny + nz * nz)
+    if sin < MARGIN_MIN_SIN:
+        return 0.0
+    cos = ux * vx + uy * vy + uz * vz
+    w = 1.0 / la + 1.0 / lb
+    k_rot = 8.0 * w / sin
+    pad = 1.0e-9 * (la + lb)
+    # the plane through eb and the common normal: unit normal (u - cos v) / sin
+    margin = _side_margin(pax, pay, paz, qax, qay, qaz, pbx, pby, pbz, (ux - cos * vx) / sin,
+                          (uy - cos * vy) / sin, (uz - cos * vz) / sin, pbx, pby, pbz, qbx, qby, qbz,
+                          k_rot, pad)
+    margin = max(margin, _side_margin(pbx, pby, pbz, qbx, qby, qbz, pax, pay, paz, (vx - cos * ux) / sin,
+                                      (vy - cos * uy) / sin, (vz - cos * uz) / sin, pax, pay, paz,
+                                      qax, qay, qaz, k_rot, pad))
+    return min(margin, sin / (4.0 * w))

@@ -29,7 +29,8 @@ from numba import njit, prange
 from .contact_law import normal_elastic_energy, normal_force
 from .detection import (FEATURE_FACE, FEATURE_NONE, FEATURE_VERTEX, KIND_EDGE_EDGE, KIND_NONE,
                         SIDE_EDGE_EDGE, SIDE_VERTEX_OF_I, closest_listed_feature_body, deep_listed_face,
-                        edge_edge_contact, listed_features_distance_bound, segment_distance, vertex_kind)
+                        edge_edge_contact, edge_interior_margin, listed_features_distance_bound,
+                        segment_distance, vertex_kind)
 from .geometry import quat_multiply, quat_to_matrix_into
 
 STATUS_OK = 0
@@ -210,9 +211,12 @@ def _open_group(c, g, law, geo):
 def edge_group_contact(c, g, geo, wv, useful_gap):
     """Edge-edge group g now: (kind, overlap, point, normal, gap, lost), kind 0 when apart.
 
-    gap: when apart, a lower bound on the distance between the two swept edges
-    (segment distance minus the radii) if it exceeds useful_gap, else -inf (not worth
-    computing: the group cannot be skipped); -inf when touching.
+    gap: when apart, a travel of the two bodies (their odometers' growth, summed) below
+    which the group stays apart, if it exceeds useful_gap, else -inf (not worth
+    computing: the group cannot be skipped); -inf when touching.  It is the distance
+    between the two swept edges (a lower bound: segment distance minus the radii), or,
+    for edges within reach whose closest points are not interior, the travel before they
+    can become interior (detection.edge_interior_margin), whichever is larger.
 
     Deep contacts (docs/physics.md): when the edges were touching and their closest
     points now lie on the other side of each other (the direction from eb to ea opposes
@@ -234,6 +238,10 @@ def edge_group_contact(c, g, geo, wv, useful_gap):
             gap = dist - rsum        # interior closest points: the segment distance itself
         else:
             gap = segment_distance(c.vertex[g], c.other[g], geo, wv) - rsum
+            if gap <= useful_gap:
+                # within reach but the closest points are not interior (a corner against
+                # an edge: the vertex groups carry it): apart until they can become interior
+                gap = max(gap, edge_interior_margin(c.vertex[g], c.other[g], geo, wv))
         if gap <= useful_gap:
             gap = -math.inf
         lost = c.kind[g] != KIND_NONE and c.overlap[g] > rsum
@@ -460,8 +468,10 @@ def _apart_limit(geo, pairs, travel, p):
     O_b(t) = travel[b, 0], the odometer of body b, bounds the
     length of the path of any of its core points, so between two evaluations at s and t
     such a point has moved at most O_b(t) - O_b(s).  When the group was apart at s with
-    gap(s) (a lower bound on its feature distance minus the radii),
-    gap_ref = gap(s) + O_i(s) + O_j(s), and gap(t) >= gap_ref - O_i(t) - O_j(t) > 0
+    gap(s), a travel of the two bodies below which it stays apart (a lower bound on its
+    feature distance minus the radii, or for edges the travel before their closest points
+    can become interior), gap_ref = gap(s) + O_i(s) + O_j(s), and
+    O_i(t) + O_j(t) - O_i(s) - O_j(s) < gap(s), i.e. gap_ref > O_i(t) + O_j(t),
     proves it still apart at t: it has no history (kind 0, fn 0), its evaluation would
     write nothing, so it is left out.  gap_ref is -inf for touching groups, after every
     rebuild and when no useful bound is known.  The limit is O_i(t) + O_j(t) with a
