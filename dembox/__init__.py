@@ -1,2 +1,15 @@
 """dembox: discrete element simulation of rock avalanches with spheropolyhedral blocks."""
+import os as _os
+
 __version__ = "0.1.0"
+
+# A process started by one of ours (a worker of a study, of Dask) inherits the kernel cache
+# directory that dembox.engine chose (NUMBA_CACHE_DIR under ~/.cache/dembox/numba/<hash>);
+# forget it, so that dembox.engine sets it again itself and files the kernels by their place
+# in the package as in the parent (see dembox/engine/__init__.py).  A directory set by the
+# user elsewhere is left alone.
+_inherited = _os.environ.get("NUMBA_CACHE_DIR")
+if _inherited:
+    _base = _os.environ.get("XDG_CACHE_HOME") or _os.path.join(_os.path.expanduser("~"), ".cache")
+    if _os.path.dirname(_os.path.abspath(_inherited)) == _os.path.join(_os.path.abspath(_base), "dembox", "numba"):
+        del _os.environ["NUMBA_CACHE_DIR"]

@@ -27,6 +27,7 @@ import math
 from dataclasses import replace
 
 import numpy as np
+import dembox.engine  # noqa: F401,E402  (the kernel cache set-up, before any @njit below)
 from numba import njit
 
 from . import shapes as shp

@@ -11,6 +11,9 @@ step_phases), and the contact groups per body by kind: touching, within reach of
 a feature but not a contact, apart and skipped.  Nothing is written to the run
 file.  `--sha` prints a SHA-1 of the state after the steps (positions,
 orientations, velocities, contact history), to compare two engines bit for bit.
+`--classes` times the contact kernel (serial, dt = 0, the state left as it is) on one
+class of groups at a time, all others marked apart: ns per group of the touching and
+the within-reach (not proven apart, not touching) vertex and edge-edge groups.
 """
 from __future__ import annotations
 
@@ -68,6 +71,42 @@ def group_census(sim) -> dict:
             "edge_edge": edge.sum() / n, "edge_edge_evaluated_not_touching": (edge & ~touching & ~apart).sum() / n}
 
 
+def class_costs(sim, reps: int = 7) -> dict:
+    """ns per group of the contact kernel on each class of groups alone (see the module
+    docstring).  Apart groups are not timed: once evaluated they get a gap bound and
+    are skipped at the next call."""
+    from dembox.engine import loop
+    geo, st, c, f, law = sim.model.geometry, sim.state, sim.contacts_, sim.features, sim.law
+    n = sim.model.nfree
+    tj = np.where(c.body_j < n, sim.travel[np.minimum(c.body_j, n - 1), 0], 0.0)
+    apart = c.gap_ref > (sim.travel[c.body_i, 0] + tj) * (1.0 + 1e-12) + 1e-15
+    touching = c.kind != 0
+    edge = c.side == 2
+    saved, saved_pairs = c.gap_ref.copy(), sim.pairs.gap_ref.copy()
+    out = {}
+    classes = {"none": np.zeros_like(touching), "touching vertex": touching & ~edge,
+               "touching edge-edge": touching & edge, "within reach vertex": ~touching & ~apart & ~edge,
+               "within reach edge-edge": ~touching & ~apart & edge}
+    base = 0.0
+    for name, mask in classes.items():
+        walls = []
+        for _ in range(reps):
+            c.gap_ref[:] = np.where(mask, -np.inf, np.inf)
+            sim.pairs.gap_ref[:] = np.where(np.add.reduceat(mask, sim.pairs.start[:-1]) > 0, -np.inf, np.inf)
+            t0 = time.perf_counter()
+            loop.evaluate_contacts(geo, law, st, c, f, 0.0, sim.travel, True, sim.flags, sim.pairs, sim.work,
+                                   False)
+            walls.append(time.perf_counter() - t0)
+        wall = statistics.median(walls)
+        if name == "none":
+            base = wall
+        else:
+            out[name] = (mask.sum() / n, 1e9 * (wall - base) / max(1, mask.sum()))
+    c.gap_ref[:] = saved
+    sim.pairs.gap_ref[:] = saved_pairs
+    return out
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("run_file")
@@ -75,6 +114,7 @@ def main(argv=None):
     p.add_argument("--steps", type=int, default=300)
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--sha", action="store_true")
+    p.add_argument("--classes", action="store_true")
     a = p.parse_args(argv)
     import numba
 
@@ -102,6 +142,9 @@ def main(argv=None):
           + ", ".join(f"{1e6 * w / (a.steps * n):.3f}" for w in walls) + f"), rebuilds {rebuilds}")
     print("phases (us/body-step): " + ", ".join(f"{k[3:]} {v:.3f}" for k, v in phases.items()))
     print("groups per body: " + ", ".join(f"{k} {v:.1f}" for k, v in census.items()))
+    if a.classes:
+        for name, (per_body, ns) in class_costs(sim).items():
+            print(f"  {name:24s} {per_body:6.1f} per body  {ns:8.1f} ns per group (serial)")
 
 
 if __name__ == "__main__":

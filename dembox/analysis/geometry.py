@@ -20,6 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import dembox.engine  # noqa: F401,E402  (the kernel cache set-up, before any @njit below)
 from numba import njit
 
 from ..shapes import quat_to_matrix

@@ -17,6 +17,7 @@ import math
 import numpy as np
 
 from .. import engine  # noqa: F401  (sets the Numba cache directory before numba is imported)
+import dembox.engine  # noqa: F401,E402  (the kernel cache set-up, before any @njit below)
 from numba import njit  # noqa: E402
 
 from ..engine.geometry import quat_to_matrix_into  # noqa: E402
