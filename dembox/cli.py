@@ -241,6 +241,9 @@ def info(runfile, rebound, as_json):
                    f"potential {ef['potential']:.6g}")
         diss = {k: v for k, v in ef.items() if k.startswith("dissipated")}
         click.echo("               dissipated: " + ", ".join(f"{k[11:]} {v:.4g}" for k, v in diss.items()))
+        if "added_handover_body_body" in ef:
+            click.echo(f"               added at contact hand-overs (net): body_body {ef['added_handover_body_body']:.4g}, "
+                       f"body_support {ef['added_handover_body_support']:.4g}")
         since = ("t = 0" if c["segments"] <= 1 else
                  f"the reference at t = {c['reference_time_s']:.6g} s (the last stage start that changed "
                  f"gravity or the contact law)")

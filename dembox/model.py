@@ -33,10 +33,12 @@ State = namedtuple("State", [
     "pos", "quat", "vel", "angvel", "angvel_half", "angmom", "acc", "angacc", "force", "torque",
     "rot", "world_vertices", "world_normals"])
 #: contact groups: one per vertex of a body near another body, one per close edge pair
-#: (topology from the Verlet list, force history, this step's force, cumulative dissipation)
+#: (topology from the Verlet list, force history, this step's force, cumulative dissipation,
+#: the gap bound of the skipping, the cumulative elastic energy added by take-overs)
 Contacts = namedtuple("Contacts", [
     "body_i", "body_j", "key", "side", "vertex", "other", "feat_start", "feat_stop",
-    "kind", "fn", "ft", "overlap", "point", "normal", "force", "diss_normal", "diss_friction", "gap_ref"])
+    "kind", "fn", "ft", "overlap", "point", "normal", "force", "diss_normal", "diss_friction", "gap_ref",
+    "added_handover"])
 #: the candidate features of the other body listed for each vertex group
 Features = namedtuple("Features", ["ftype", "findex"])
 #: the contact groups in blocks of one (body_i, body_j) each (the groups are sorted by

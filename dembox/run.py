@@ -33,7 +33,12 @@ ENERGY_TERMS = {
     "dissipated_normal_body_support": "energy dissipated by normal hysteresis since t = 0, body-support",
     "dissipated_friction_body_body": "energy dissipated by friction since t = 0, body-body",
     "dissipated_friction_body_support": "energy dissipated by friction since t = 0, body-support",
-    "total": "kinetic + potential + elastic + dissipated (constant up to integration error)",
+    "added_handover_body_body": "net elastic energy the contact model added at hand-overs since t = 0: "
+                                "take-overs (contacts starting at an overlap already there) less "
+                                "hand-backs (contacts dropped at an overlap still there), body-body",
+    "added_handover_body_support": "net elastic energy the contact model added at hand-overs since t = 0, "
+                                   "body-support",
+    "total": "kinetic + potential + elastic + dissipated - added (constant up to integration error)",
 }
 CONTACT_COUNTS = {
     "body_body": "number of body-body contact points",
@@ -48,7 +53,8 @@ STATE_UNITS = {"pos": "m", "quat": "1", "vel": "m/s", "angvel": "rad/s", "angmom
                "acc": "m/s2", "angacc": "rad/s2", "force": "N", "torque": "N m"}
 CONTACT_UNITS = {"body_i": "1", "body_j": "1", "key": "1", "side": "1", "vertex": "1", "other": "1",
                  "feat_start": "1", "feat_stop": "1", "kind": "1", "fn": "N", "ft": "N", "overlap": "m",
-                 "point": "m", "normal": "1", "force": "N", "diss_normal": "J", "diss_friction": "J", "gap_ref": "m"}
+                 "point": "m", "normal": "1", "force": "N", "diss_normal": "J", "diss_friction": "J", "gap_ref": "m",
+                 "added_handover": "J"}
 
 
 class RunError(Exception):

@@ -367,10 +367,10 @@ def test_column_of_20_bricks_stands_still():
     assert ke < 1e-8                     # 1e-6 of m g x brick thickness per brick
 
 
-@pytest.mark.xfail(strict=True, reason="known limitation (docs/physics.md, 'Coincident corners'): with corners "
-                   "exactly on corners, the corner contact jumps between the two vertices' groups and restarts "
-                   "on the loading line at each jump (fn = kn h instead of en2 kn h at rest): the column sways "
-                   "(0.5 mm at the top) and gains ~1e-6 J")
+@pytest.mark.xfail(strict=True, reason="known limitation (docs/physics.md, 'Hand-overs'): with corners "
+                   "exactly on corners, the corner contact hops between the two vertices' groups and the "
+                   "decomposition counts it twice for part of the time: the column sways by 54 um at the top, "
+                   "twice its elastic compression (it no longer gains energy: the hops are booked as hand-overs)")
 def test_exactly_aligned_column_stands_still():
     sim = simulation(_column(20, 0.0))
     moved, gain, ke = _stands_still(sim, 0.3, 0.6)

@@ -27,9 +27,8 @@ TERMS = ("kinetic_translational", "kinetic_rotational", "potential",
          "elastic_normal_body_body", "elastic_normal_body_support",
          "elastic_tangential_body_body", "elastic_tangential_body_support",
          "dissipated_normal_body_body", "dissipated_normal_body_support",
-         "dissipated_friction_body_body", "dissipated_friction_body_support", "total")
-#: keys of the engine's energy dict, in the sorted order of the checkpoint's initial_energy
-_CHECKPOINT_KEYS = tuple(sorted(set(TERMS) | {"kinetic", "elastic", "dissipated"}))
+         "dissipated_friction_body_body", "dissipated_friction_body_support",
+         "added_handover_body_body", "added_handover_body_support", "total")
 
 
 def _row_steps(times: np.ndarray, dt: float | None) -> np.ndarray:
@@ -45,10 +44,8 @@ def _checkpoint_reference(run) -> dict | None:
         ck = run.load_checkpoint()
     except Exception:
         return None
-    arr = np.asarray(ck.get("initial_energy", []), float).ravel()
-    if arr.shape[0] != len(_CHECKPOINT_KEYS):
-        return None
-    return dict(zip(_CHECKPOINT_KEYS, (float(x) for x in arr)))
+    from ..engine.simulation import initial_energy_from_array
+    return initial_energy_from_array(ck.get("initial_energy", []))
 
 
 def energy_closure(run) -> dict:
@@ -77,7 +74,7 @@ def energy_closure(run) -> dict:
     if "energy_reference" in run.series_groups and run.rows("energy_reference"):
         r = run.series("energy_reference")
         for i in range(r["time"].shape[0]):
-            refs.append({k: float(r[k][i]) for k in TERMS} | {"time": float(r["time"][i])})
+            refs.append({k: (float(r[k][i]) if k in r else 0.0) for k in TERMS} | {"time": float(r["time"][i])})
             ref_first.append(int(r["first_row_step"][i]))
         source = "energy_reference"
     else:
@@ -117,6 +114,7 @@ def energy_closure(run) -> dict:
     out["kinetic"] = out["kinetic_translational"] + out["kinetic_rotational"]
     out["elastic"] = sum(out[k] for k in TERMS if k.startswith("elastic_"))
     out["dissipated"] = sum(out[k] for k in TERMS if k.startswith("dissipated_"))
+    out["added"] = sum(out[k] for k in TERMS if k.startswith("added_"))
     out["reference_total"] = ref_total
     out["closure_error"] = out["total"] - ref_total
     out["energy_scale"] = ref_free + np.maximum(ref_pot - out["potential"], 0.0)

@@ -56,10 +56,14 @@ ENERGY = {
                                              "dissipated by friction, body-body, since t = 0"),
     "energy_dissipated_friction_body_support": (("dissipated_friction_body_support",),
                                                 "dissipated by friction, body-support, since t = 0"),
+    "energy_added_handover": (("added_handover_body_body", "added_handover_body_support"),
+                              "net elastic energy the contact model added at hand-overs (take-overs less "
+                              "hand-backs: contacts starting, or dropped, at an overlap already there), "
+                              "since t = 0"),
     "energy_potential_released": (("potential_released",), "potential energy released since the reference in "
                                                            "force (the start of the last stage that changed "
                                                            "gravity or the contact law, or t = 0)"),
-    "energy_total": (("total",), "kinetic + potential + elastic + dissipated"),
+    "energy_total": (("total",), "kinetic + potential + elastic + dissipated - added"),
     "energy_reference_total": (("reference_total",), "total energy of the reference in force (the start of "
                                                      "the last stage that changed gravity or the contact law)"),
     "energy_closure_error": (("closure_error",), "energy budget closure error: total - reference total"),

@@ -304,16 +304,22 @@ def vertex_kind(ftype):
 
 
 @njit(cache=True, inline="always", _nrt=False)
-def edge_edge_contact(ea, eb, geo, wv):
-    """(ok, distance, point on ea, point on eb) for strictly interior, non-parallel closest points."""
+def edge_pair_endpoints(ea, eb, geo, wv):
+    """The world endpoints (p, q) of edge ea, then those of edge eb: 12 coordinates."""
     a0 = geo.edges[ea, 0]
     a1 = geo.edges[ea, 1]
     b0 = geo.edges[eb, 0]
     b1 = geo.edges[eb, 1]
-    pax, pay, paz = wv[a0, 0], wv[a0, 1], wv[a0, 2]
-    pbx, pby, pbz = wv[b0, 0], wv[b0, 1], wv[b0, 2]
-    d1x, d1y, d1z = wv[a1, 0] - pax, wv[a1, 1] - pay, wv[a1, 2] - paz
-    d2x, d2y, d2z = wv[b1, 0] - pbx, wv[b1, 1] - pby, wv[b1, 2] - pbz
+    return (wv[a0, 0], wv[a0, 1], wv[a0, 2], wv[a1, 0], wv[a1, 1], wv[a1, 2],
+            wv[b0, 0], wv[b0, 1], wv[b0, 2], wv[b1, 0], wv[b1, 1], wv[b1, 2])
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def edge_edge_contact(ea, eb, geo, wv):
+    """(ok, distance, point on ea, point on eb) for strictly interior, non-parallel closest points."""
+    pax, pay, paz, qax, qay, qaz, pbx, pby, pbz, qbx, qby, qbz = edge_pair_endpoints(ea, eb, geo, wv)
+    d1x, d1y, d1z = qax - pax, qay - pay, qaz - paz
+    d2x, d2y, d2z = qbx - pbx, qby - pby, qbz - pbz
     rx, ry, rz = pax - pbx, pay - pby, paz - pbz
     a = d1x * d1x + d1y * d1y + d1z * d1z
     e = d2x * d2x + d2y * d2y + d2z * d2z
@@ -389,14 +395,9 @@ def listed_features_distance_bound(px, py, pz, feat_type, feat_index, start, sto
 def segment_distance(ea, eb, geo, wv):
     """Distance between the edges ea and eb as segments (world vertices wv): the clamped
     closest points of two segments (parallel ones included)."""
-    a0 = geo.edges[ea, 0]
-    a1 = geo.edges[ea, 1]
-    b0 = geo.edges[eb, 0]
-    b1 = geo.edges[eb, 1]
-    pax, pay, paz = wv[a0, 0], wv[a0, 1], wv[a0, 2]
-    pbx, pby, pbz = wv[b0, 0], wv[b0, 1], wv[b0, 2]
-    d1x, d1y, d1z = wv[a1, 0] - pax, wv[a1, 1] - pay, wv[a1, 2] - paz
-    d2x, d2y, d2z = wv[b1, 0] - pbx, wv[b1, 1] - pby, wv[b1, 2] - pbz
+    pax, pay, paz, qax, qay, qaz, pbx, pby, pbz, qbx, qby, qbz = edge_pair_endpoints(ea, eb, geo, wv)
+    d1x, d1y, d1z = qax - pax, qay - pay, qaz - paz
+    d2x, d2y, d2z = qbx - pbx, qby - pby, qbz - pbz
     rx, ry, rz = pax - pbx, pay - pby, paz - pbz
     a = d1x * d1x + d1y * d1y + d1z * d1z
     e = d2x * d2x + d2y * d2y + d2z * d2z
@@ -467,14 +468,7 @@ def edge_interior_margin(ea, eb, geo, wv):
     closest to x, as long as D <= sin(theta) / (4 W) (the sine of the edges' angle stays
     above half its value).  A pad of 1e-9 of the edge lengths keeps the rounding of the
     later evaluation on the proven side."""
-    a0 = geo.edges[ea, 0]
-    a1 = geo.edges[ea, 1]
-    b0 = geo.edges[eb, 0]
-    b1 = geo.edges[eb, 1]
-    pax, pay, paz = wv[a0, 0], wv[a0, 1], wv[a0, 2]
-    qax, qay, qaz = wv[a1, 0], wv[a1, 1], wv[a1, 2]
-    pbx, pby, pbz = wv[b0, 0], wv[b0, 1], wv[b0, 2]
-    qbx, qby, qbz = wv[b1, 0], wv[b1, 1], wv[b1, 2]
+    pax, pay, paz, qax, qay, qaz, pbx, pby, pbz, qbx, qby, qbz = edge_pair_endpoints(ea, eb, geo, wv)
     la = math.sqrt((qax - pax) ** 2 + (qay - pay) ** 2 + (qaz - paz) ** 2)
     lb = math.sqrt((qbx - pbx) ** 2 + (qby - pby) ** 2 + (qbz - pbz) ** 2)
     if la <= 0.0 or lb <= 0.0:

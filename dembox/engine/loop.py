@@ -47,7 +47,15 @@ E_DISS_NORMAL_BB = 0
 E_DISS_NORMAL_BS = 1
 E_DISS_FRICTION_BB = 2
 E_DISS_FRICTION_BS = 3
-N_ENERGY_ACC = 4
+E_ADDED_HANDOVER_BB = 4
+E_ADDED_HANDOVER_BS = 5
+N_ENERGY_ACC = 6
+
+#: a new contact is a take-over (an opening a hand-back) when its overlap (its previous one)
+#: exceeds the bound on the step's relative displacement by this relative and absolute pad
+#: (m): the rounding of the positions
+HANDOVER_REL_PAD = 1.0e-9
+HANDOVER_ABS_PAD = 1.0e-12
 
 
 @njit(cache=True, _nrt=False, inline='always')
@@ -190,12 +198,18 @@ def _drift_body(geo, st, b, dt):
 
 
 @njit(cache=True, _nrt=False, inline='always')
-def _open_group(c, g, law, geo):
-    """The group's contact opened: its remaining elastic energy counts as dissipated."""
+def _open_group(c, g, law, geo, hand_back):
+    """The group's contact opened: its remaining elastic energy counts as dissipated,
+    the normal part as removed by the model (added_handover falls) for a hand-back (an
+    opening at an overlap the step's motion cannot have undone, docs/physics.md)."""
     if c.kind[g] != KIND_NONE:
         mi = geo.material[c.body_i[g]]
         mj = geo.material[c.body_j[g]]
-        c.diss_normal[g] += normal_elastic_energy(c.overlap[g], law.kn[mi, mj], law.en2[mi, mj])
+        elastic = normal_elastic_energy(c.overlap[g], law.kn[mi, mj], law.en2[mi, mj])
+        if hand_back:
+            c.added_handover[g] -= elastic
+        else:
+            c.diss_normal[g] += elastic
         kt = law.kt[mi, mj]
         if kt > 0.0:
             c.diss_friction[g] += (c.ft[g, 0] ** 2 + c.ft[g, 1] ** 2 + c.ft[g, 2] ** 2) / (2.0 * kt)
@@ -461,6 +475,37 @@ def _travel_sum(geo, c, travel, g, column):
 
 
 @njit(cache=True, _nrt=False, inline='always')
+def _handover_limit(geo, st, c, travel, g, dt):
+    """The overlap beyond which a contact that starts (or opens) in this step must have
+    been there before (or be there still) but for the group that carries it: a take-over
+    (a hand-back); _approach_bound with the rounding pads."""
+    return _approach_bound(geo, st, c, travel, g, dt) * (1.0 + HANDOVER_REL_PAD) + HANDOVER_ABS_PAD
+
+
+@njit(cache=True, _nrt=False, inline='always')
+def _approach_bound(geo, st, c, travel, g, dt):
+    """A bound on how much the distance between any core point of body_i of group g and
+    any core point of body_j changed in the step just drifted: |dt (v_i - v_j)| (the
+    drift moved each body by dt times its half-step velocity, st.vel now) plus, for each
+    body, its step bound travel[b, 1] less its translation |dt v_b|: the sweep of its
+    core by the rotation and the rounding pad (loop._displacement_and_step).  So a group
+    apart at the last step overlaps by at most this now, and one that separated
+    overlapped by at most this at the last step."""
+    i = c.body_i[g]
+    j = c.body_j[g]
+    vi = st.vel[i]
+    ti = dt * math.sqrt(vi[0] * vi[0] + vi[1] * vi[1] + vi[2] * vi[2])
+    rest = max(0.0, travel[i, 1] - ti)
+    if j < geo.nfree:
+        vj = st.vel[j]
+        tj = dt * math.sqrt(vj[0] * vj[0] + vj[1] * vj[1] + vj[2] * vj[2])
+        rest += max(0.0, travel[j, 1] - tj)
+        dx, dy, dz = vi[0] - vj[0], vi[1] - vj[1], vi[2] - vj[2]
+        return dt * math.sqrt(dx * dx + dy * dy + dz * dz) + rest
+    return ti + rest
+
+
+@njit(cache=True, _nrt=False, inline='always')
 def _apart_limit(geo, pairs, travel, p):
     """The gap_ref above which a group of pair block p is proven apart, so that its
     evaluation can be left out.
@@ -497,7 +542,9 @@ def _evaluate_group(geo, law, st, c, feats, dt, travel, skip, flags, g):
         flags[c.body_i[g]] = FLAG_LOST      # the same value from any thread
     if kind == KIND_NONE:
         if c.kind[g] != KIND_NONE or c.fn[g] != 0.0:
-            _open_group(c, g, law, geo)
+            hand_back = c.kind[g] != KIND_NONE and dt > 0.0 and c.overlap[g] > _handover_limit(
+                geo, st, c, travel, g, dt)
+            _open_group(c, g, law, geo, hand_back)
         if skip:
             c.gap_ref[g] = gap + _travel_sum(geo, c, travel, g, 0)
         return
@@ -512,11 +559,21 @@ def _evaluate_group(geo, law, st, c, feats, dt, travel, skip, flags, g):
     kt = law.kt[mi, mj]
     mu = law.mu[mi, mj]
     was_open = c.kind[g] == KIND_NONE
-    fn_old = 0.0 if was_open else c.fn[g]
-    h_old = 0.0 if was_open else c.overlap[g]
-    fn = normal_force(fn_old, h_old, h, kn, en2)
-    c.diss_normal[g] += (0.5 * (fn_old + fn) * (h - h_old)
-                         - (normal_elastic_energy(h, kn, en2) - normal_elastic_energy(h_old, kn, en2)))
+    if was_open and dt > 0.0 and h > _handover_limit(geo, st, c, travel, g, dt):
+        # a take-over (docs/physics.md): no approach within the step can have made this
+        # overlap (had the group been apart at the last step, h would be at most the
+        # bound), so it was already there, carried by another group of the pair or by
+        # none (a corner entering a face, an edge crossing entering its edges'
+        # interiors); the contact starts on the unloading line, like the contacts it
+        # continues, and its elastic energy, which no work paid for, is booked as added
+        fn = en2 * kn * h
+        c.added_handover[g] += normal_elastic_energy(h, kn, en2)
+    else:
+        fn_old = 0.0 if was_open else c.fn[g]
+        h_old = 0.0 if was_open else c.overlap[g]
+        fn = normal_force(fn_old, h_old, h, kn, en2)
+        c.diss_normal[g] += (0.5 * (fn_old + fn) * (h - h_old)
+                             - (normal_elastic_energy(h, kn, en2) - normal_elastic_energy(h_old, kn, en2)))
     fx = fy = fz = 0.0
     if kt > 0.0 and mu > 0.0:
         tx, ty, tz = c.ft[g, 0], c.ft[g, 1], c.ft[g, 2]
@@ -665,22 +722,24 @@ def _kick_body(geo, st, gravity, dt, half, flags, b):
 
 
 @njit(cache=True, _nrt=False)
-def _displacement_range(geo, st, ref_pos, ref_quat, dt, out, start, stop):
+def _displacement_range(geo, st, ref_pos, ref_quat, dt, out, travel, start, stop):
     for b in range(start, stop):
-        out[b] = _displacement_body(geo, st, ref_pos, ref_quat, dt, b)
+        out[b], travel[b, 1] = _displacement_and_step(geo, st, ref_pos, ref_quat, dt, b)
 
 
 @njit(cache=True, parallel=True, _nrt=False)
-def displacement_since_rebuild(geo, st, ref_pos, ref_quat, dt, out, parallel):
+def displacement_since_rebuild(geo, st, ref_pos, ref_quat, dt, out, travel, parallel):
     """Bound, for every free body, on how far any of its points will be from where it
     was at the last rebuild after the next drift: translation plus the sweep of the
-    core by the rotation (2 R sin(theta / 2))."""
+    core by the rotation (2 R sin(theta / 2)); and travel[:, 1], the bound of the next
+    drift alone (the same values kick_and_check gives the same state)."""
     n = geo.nfree
     if parallel:
         for k in prange(n_chunks(n)):
-            _displacement_range(geo, st, ref_pos, ref_quat, dt, out, k * CHUNK, min(n, (k + 1) * CHUNK))
+            _displacement_range(geo, st, ref_pos, ref_quat, dt, out, travel, k * CHUNK,
+                                min(n, (k + 1) * CHUNK))
     else:
-        _displacement_range(geo, st, ref_pos, ref_quat, dt, out, 0, n)
+        _displacement_range(geo, st, ref_pos, ref_quat, dt, out, travel, 0, n)
 
 
 @njit(cache=True, _nrt=False)
@@ -704,11 +763,6 @@ def kick_and_check(geo, st, gravity, dt, flags, ref_pos, ref_quat, moved, travel
                               min(n, (k + 1) * CHUNK))
     else:
         _kick_check_range(geo, st, gravity, dt, flags, ref_pos, ref_quat, moved, travel, 0, n)
-
-
-@njit(cache=True, _nrt=False, inline='always')
-def _displacement_body(geo, st, ref_pos, ref_quat, dt, b):
-    return _displacement_and_step(geo, st, ref_pos, ref_quat, dt, b)[0]
 
 
 #: absolute pad of a step's displacement bound (m): the rounding of the position update and

@@ -681,9 +681,9 @@ def _less(ai, aj, ak, bi, bj, bk):
 def transfer_history(old, n_old, new, law, geo, energy):
     """Copy the force history of groups kept across a rebuild (same (i, j, key)).
 
-    Both lists are sorted by (i, j, key).  The cumulative dissipation of the
-    groups that disappear moves to the global accumulators (elastic energy a
-    dropped group still held, if any, counts as dissipated).
+    Both lists are sorted by (i, j, key).  The cumulative dissipation and added
+    energy of the groups that disappear move to the global accumulators (loop.E_*;
+    elastic energy a dropped group still held, if any, counts as dissipated).
 
     Returns how many of the dropped groups were touching with an overlap beyond
     r_i + r_j: deep contacts whose features left the lists (a touching contact of
@@ -704,6 +704,7 @@ def transfer_history(old, n_old, new, law, geo, energy):
             new.overlap[c] = old.overlap[p]
             new.diss_normal[c] = old.diss_normal[p]
             new.diss_friction[c] = old.diss_friction[p]
+            new.added_handover[c] = old.added_handover[p]
             for k in range(3):
                 new.ft[c, k] = old.ft[p, k]
                 new.point[c, k] = old.point[p, k]
@@ -734,7 +735,9 @@ def _retire(old, p, law, geo, energy):
     if support:
         energy[1] += dn
         energy[3] += dt
+        energy[5] += old.added_handover[p]
     else:
         energy[0] += dn
         energy[2] += dt
+        energy[4] += old.added_handover[p]
     return deep

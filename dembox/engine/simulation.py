@@ -40,11 +40,39 @@ def body_to_shape_features(geo, c, ftype, findex):
     return out
 
 
+#: the keys of Simulation.energies, sorted: the order of a checkpoint's initial_energy
+ENERGY_KEYS = tuple(sorted((
+    "kinetic_translational", "kinetic_rotational", "potential", "elastic_normal_body_body",
+    "elastic_normal_body_support", "elastic_tangential_body_body", "elastic_tangential_body_support",
+    "dissipated_normal_body_body", "dissipated_normal_body_support", "dissipated_friction_body_body",
+    "dissipated_friction_body_support", "added_handover_body_body", "added_handover_body_support",
+    "kinetic", "elastic", "dissipated", "added", "total")))
+#: the same for checkpoints written before take-overs were booked (no added_* terms)
+ENERGY_KEYS_BEFORE_HANDOVER = tuple(k for k in ENERGY_KEYS if not k.startswith("added"))
+
+
+def initial_energy_from_array(values) -> dict | None:
+    """A checkpoint's initial_energy array as the dict of Simulation.energies (older
+    checkpoints: the added terms zero); None when its length fits neither layout."""
+    arr = np.asarray(values, float).ravel()
+    for keys in (ENERGY_KEYS, ENERGY_KEYS_BEFORE_HANDOVER):
+        if arr.shape[0] == len(keys):
+            out = dict(zip(keys, (float(x) for x in arr)))
+            for k in ENERGY_KEYS:
+                out.setdefault(k, 0.0)
+            return out
+    return None
+
+
 class EngineError(RuntimeError):
     """The run cannot go on (non-finite values, energy growth)."""
 
 
 def empty_contacts(n: int) -> Contacts:
+    """n contact groups with no history (gap_ref -inf: no gap known), one array per field.
+    (Packing the per-step fields into one record per group was measured on the ordered
+    40 l pile, bit-identical: no gain beyond the host's noise, and slower force sums;
+    BENCHMARKS.md, session 6.)"""
     fields = {}
     for name in CONTACT_FIELDS:
         if name in _INT_FIELDS:
@@ -219,7 +247,7 @@ class Simulation:
         # the displacement bounds of the current state (the apart-group skipping relies on
         # them; after initialise or restore they are not yet known)
         loop.displacement_since_rebuild(m.geometry, self.state, self.ref_pos, self.ref_quat, self.dt,
-                                        self.moved, self.parallel)
+                                        self.moved, self.travel, self.parallel)
         while remaining > 0:
             status, done = loop.advance(m.geometry, self.law, self.state, self.contacts_, self.features,
                                         self.pairs, self.ref_pos, self.ref_quat,
@@ -232,7 +260,7 @@ class Simulation:
             elif status == loop.STATUS_REBUILD:
                 self.rebuild()
                 loop.displacement_since_rebuild(m.geometry, self.state, self.ref_pos, self.ref_quat,
-                                                self.dt, self.moved, self.parallel)
+                                                self.dt, self.moved, self.travel, self.parallel)
                 inside = self.active[: m.nfree] != 0
                 if np.any(inside & (self.moved[: m.nfree] > 0.5 * self.skin)):
                     b = int(np.argmax(np.where(inside, self.moved[: m.nfree], -1.0)))
@@ -361,10 +389,14 @@ class Simulation:
                                                    + np.sum(c.diss_friction[~support]))
         e["dissipated_friction_body_support"] = float(acc[loop.E_DISS_FRICTION_BS]
                                                       + np.sum(c.diss_friction[support]))
+        e["added_handover_body_body"] = float(acc[loop.E_ADDED_HANDOVER_BB] + np.sum(c.added_handover[~support]))
+        e["added_handover_body_support"] = float(acc[loop.E_ADDED_HANDOVER_BS]
+                                                 + np.sum(c.added_handover[support]))
         e["kinetic"] = e["kinetic_translational"] + e["kinetic_rotational"]
         e["elastic"] = sum(e[k] for k in e if k.startswith("elastic_"))
         e["dissipated"] = sum(e[k] for k in e if k.startswith("dissipated_"))
-        e["total"] = e["kinetic"] + e["potential"] + e["elastic"] + e["dissipated"]
+        e["added"] = e["added_handover_body_body"] + e["added_handover_body_support"]
+        e["total"] = e["kinetic"] + e["potential"] + e["elastic"] + e["dissipated"] - e["added"]
         return e
 
     def contact_counts(self) -> dict:
@@ -406,7 +438,8 @@ class Simulation:
         jump by 18 cm unnoticed) before calling it an instability."""
         e = self.energies()
         e0 = self.initial_energy
-        mech = e["kinetic"] + e["potential"] + e["elastic"]
+        # the energy the contact model added at take-overs (docs/physics.md) is no instability
+        mech = e["kinetic"] + e["potential"] + e["elastic"] - (e["added"] - e0.get("added", 0.0))
         mech0 = e0["kinetic"] + e0["potential"] + e0["elastic"]
         if self._mechanical_min_of is not e0 or self.mechanical_min is None:
             # a new reference: the lowest value restarts from it
@@ -442,7 +475,7 @@ class Simulation:
         out["counts"] = self.counts.copy()
         out["active"] = self.active.copy()
         out["energy_acc"] = self.energy_acc.copy()
-        out["initial_energy"] = np.array([self.initial_energy[k] for k in sorted(self.initial_energy)])
+        out["initial_energy"] = np.array([self.initial_energy[k] for k in ENERGY_KEYS])
         e0 = self.initial_energy
         fresh = self._mechanical_min_of is not e0 or self.mechanical_min is None
         out["energy_guard_min"] = float(e0["kinetic"] + e0["potential"] + e0["elastic"]) if fresh \
@@ -456,12 +489,14 @@ class Simulation:
         st = self.state
         for name in STATE_FIELDS:
             getattr(st, name)[...] = ckpt[name]
-        fields = {name: np.array(ckpt["contact_" + name]) for name in CONTACT_FIELDS if "contact_" + name in ckpt}
-        if "gap_ref" not in fields or "travel" not in ckpt:
+        c = empty_contacts(np.asarray(ckpt["contact_body_i"]).shape[0])
+        for name in CONTACT_FIELDS:
             # checkpoints written before groups were skipped, or with the gap bounds of the
-            # displacement since the rebuild: no gap is known
-            fields["gap_ref"] = np.full(fields["body_i"].shape[0], -np.inf)
-        self.contacts_ = Contacts(**fields)
+            # displacement since the rebuild: no gap is known (gap_ref stays -inf); written
+            # before hand-overs were booked: none booked so far (added_handover 0)
+            if "contact_" + name in ckpt and (name != "gap_ref" or "travel" in ckpt):
+                getattr(c, name)[...] = ckpt["contact_" + name]
+        self.contacts_ = c
         self.work = np.empty(self.contacts_.body_i.shape[0], np.int64)
         findex = np.array(ckpt["feature_index"], np.int64)
         ftype = np.array(ckpt["feature_type"], np.int64)
@@ -474,9 +509,10 @@ class Simulation:
         self.travel[...] = ckpt["travel"] if "travel" in ckpt else 0.0
         self.counts[...] = ckpt["counts"]
         self.active[...] = ckpt["active"]
-        self.energy_acc[...] = ckpt["energy_acc"]
-        keys = sorted(self.energies())
-        self.initial_energy = dict(zip(keys, (float(x) for x in ckpt["initial_energy"])))
+        acc = np.asarray(ckpt["energy_acc"], float)
+        self.energy_acc[...] = 0.0
+        self.energy_acc[: acc.shape[0]] = acc       # older checkpoints: fewer accumulators
+        self.initial_energy = initial_energy_from_array(ckpt["initial_energy"])
         # the guard's lowest mechanical energy (checkpoints written before it: from the reference)
         self.mechanical_min = float(ckpt["energy_guard_min"]) if "energy_guard_min" in ckpt else None
         self._mechanical_min_of = self.initial_energy
