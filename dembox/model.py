@@ -46,8 +46,10 @@ Features = namedtuple("Features", ["ftype", "findex"])
 #: groups at every rebuild and restore, never stored.  gap_ref: the smallest of the block's
 #: groups' gap_ref (the whole block is left out while it proves the pair apart); touching:
 #: the block's touching groups after the last evaluation (the force sums skip blocks with
-#: none); body_start / body_pairs: CSR of the blocks of each body, in increasing order
-Pairs = namedtuple("Pairs", ["start", "body_i", "body_j", "gap_ref", "touching", "body_start", "body_pairs"])
+#: none); body_start / body_pairs: CSR of the blocks of each body, in increasing order;
+#: travel: the pair's odometer since the blocks were derived (m, loop._apart_limit)
+Pairs = namedtuple("Pairs", ["start", "body_i", "body_j", "gap_ref", "touching", "body_start", "body_pairs",
+                             "travel"])
 
 #: state arrays written to checkpoints (all of them are needed to resume bit for bit)
 STATE_FIELDS = ("pos", "quat", "vel", "angvel", "angmom", "acc", "angacc", "force", "torque")

@@ -63,8 +63,7 @@ def group_census(sim) -> dict:
     c = sim.contacts_
     n = sim.model.nfree
     touching = c.kind != 0
-    tj = np.where(c.body_j < n, sim.travel[np.minimum(c.body_j, n - 1), 0], 0.0)
-    apart = c.gap_ref > (sim.travel[c.body_i, 0] + tj) * (1.0 + 1e-12) + 1e-15
+    apart = c.gap_ref > np.repeat(sim.pairs.travel, np.diff(sim.pairs.start)) * (1.0 + 1e-12) + 1e-15
     edge = c.side == 2
     return {"groups": c.body_i.size / n, "touching": touching.sum() / n, "skipped": apart.sum() / n,
             "evaluated_not_touching": (~touching & ~apart).sum() / n,
@@ -78,11 +77,10 @@ def class_costs(sim, reps: int = 7) -> dict:
     from dembox.engine import loop
     geo, st, c, f, law = sim.model.geometry, sim.state, sim.contacts_, sim.features, sim.law
     n = sim.model.nfree
-    tj = np.where(c.body_j < n, sim.travel[np.minimum(c.body_j, n - 1), 0], 0.0)
-    apart = c.gap_ref > (sim.travel[c.body_i, 0] + tj) * (1.0 + 1e-12) + 1e-15
+    apart = c.gap_ref > np.repeat(sim.pairs.travel, np.diff(sim.pairs.start)) * (1.0 + 1e-12) + 1e-15
     touching = c.kind != 0
     edge = c.side == 2
-    saved, saved_pairs = c.gap_ref.copy(), sim.pairs.gap_ref.copy()
+    saved, saved_pairs, saved_travel = c.gap_ref.copy(), sim.pairs.gap_ref.copy(), sim.pairs.travel.copy()
     out = {}
     classes = {"none": np.zeros_like(touching), "touching vertex": touching & ~edge,
                "touching edge-edge": touching & edge, "within reach vertex": ~touching & ~apart & ~edge,
@@ -104,6 +102,7 @@ def class_costs(sim, reps: int = 7) -> dict:
             out[name] = (mask.sum() / n, 1e9 * (wall - base) / max(1, mask.sum()))
     c.gap_ref[:] = saved
     sim.pairs.gap_ref[:] = saved_pairs
+    sim.pairs.travel[:] = saved_travel
     return out
 
 

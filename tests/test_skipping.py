@@ -93,9 +93,9 @@ def test_skipping_changes_nothing_but_the_work():
     c = b.contacts_
     apart = c.kind == 0
     nfree = b.model.nfree
-    odometer = b.travel[:, 0]
-    osum = odometer[c.body_i] + np.where(c.body_j < nfree, odometer[np.minimum(c.body_j, nfree - 1)], 0.0)
-    skipped = c.gap_ref > osum
+    p = b.pairs
+    odometer = np.repeat(p.travel, np.diff(p.start))      # the pair odometer of each group
+    skipped = c.gap_ref > odometer
     assert apart.sum() > 100
     assert skipped.sum() > 0.5 * apart.sum(), (skipped.sum(), apart.sum())
     assert not np.any(skipped & ~apart)
@@ -138,9 +138,7 @@ def test_pair_blocks_summarise_their_groups_and_sum_forces_in_group_order():
             assert (p.body_i[k], p.body_j[k]) != (p.body_i[k + 1], p.body_j[k + 1])
         assert p.gap_ref[k] == np.min(c.gap_ref[g]), k
         assert p.touching[k] == np.count_nonzero(c.kind[g]), k
-        j = p.body_j[k]
-        osum = sim.travel[p.body_i[k], 0] + (sim.travel[j, 0] if j < nfree else 0.0)
-        passed_over += p.gap_ref[k] > osum
+        passed_over += p.gap_ref[k] > p.travel[k]
     assert passed_over > 0.2 * n, (passed_over, n)    # whole blocks are passed over in a pile
     st = sim.state
     for b in range(nfree):
@@ -239,3 +237,52 @@ def test_edge_interior_margin_holds_along_any_path_within_it():
     assert with_margin > 150 and bad == 0, (with_margin, bad)
     _, bad_far = _margin_violations(10.0)
     assert bad_far > 20, bad_far
+
+
+def _sliding_block(skip):
+    """27 bricks on a 3 x 3 x 3 lattice, 0.5 mm apart face to face (every neighbour within
+    the skin: groups at every gap up to 2 mm), no gravity, no support, moving as one body
+    at 1 m/s (8.9 um per step) with random relative velocities of 1 mm/s."""
+    from conftest import BRICK, BRICK_BRICK, add_pair, base_scenario, scenario
+    from dembox.engine.simulation import Simulation
+    from dembox.model import build_model
+    doc = add_pair(base_scenario(gravity=[0.0, 0.0, 0.0]), "brick", "brick", BRICK_BRICK)
+    rng = np.random.default_rng(5)
+    gap = 0.0005
+    for a in range(3):
+        for b in range(3):
+            for k in range(3):
+                p = [a * (BRICK[0] + gap), b * (BRICK[1] + gap), k * (BRICK[2] + gap)]
+                v = np.array([1.0, 0.0, 0.0]) + rng.normal(scale=1e-3, size=3)
+                doc["bodies"].append({"shape": "brick", "material": "brick", "position": p,
+                                      "velocity": v.tolist()})
+    sim = Simulation(build_model(scenario(doc)))
+    sim.skip_apart = skip
+    sim.initialise()
+    return sim
+
+
+def test_a_block_sliding_fast_keeps_its_apart_groups_skipped():
+    """The pair odometers (loop._apart_limit) measure relative motion: in a block of
+    bricks moving as one at 1 m/s, 60 steps on (no rebuild yet), the pairs' odometers are
+    below 1 % of the bodies' (which grew by the 0.53 mm the bodies went), and more than
+    95 % of the groups are proven apart (on the bodies' odometers, the sum of two, over
+    1 mm by now, would have used up the 0.5 mm gaps of two thirds of the groups).
+    Bit-identical with and without skipping."""
+    a = _sliding_block(skip=False)
+    b = _sliding_block(skip=True)
+    rebuilds = b.rebuilds
+    for sim in (a, b):
+        sim.advance(60)
+    assert b.rebuilds == rebuilds
+    sa, sb = _state(a), _state(b)
+    for k in sa:
+        assert sa[k].tobytes() == sb[k].tobytes(), k
+    c, p = b.contacts_, b.pairs
+    nfree = b.model.nfree
+    body = b.travel[:nfree, 0]
+    assert body.min() > 0.5e-3
+    assert p.travel.max() < 0.01 * body.min(), (p.travel.max(), body.min())
+    assert np.all(c.kind == 0) and c.kind.size > 500
+    skipped = c.gap_ref > np.repeat(p.travel, np.diff(p.start))
+    assert skipped.sum() > 0.95 * c.kind.size, (skipped.sum(), c.kind.size)

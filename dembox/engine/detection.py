@@ -457,7 +457,8 @@ def _side_margin(x0x, x0y, x0z, x1x, x1y, x1z, px, py, pz, mx, my, mz, qx, qy, q
 
 @njit(cache=True, inline="always", _nrt=False)
 def edge_interior_margin(ea, eb, geo, wv):
-    """A travel D (the growth of the two bodies' odometers, summed) below which the
+    """A travel D (the growth of the pair's odometer: the endpoints' displacements once
+    a common translation is taken out, summed over the two bodies) below which the
     closest points of the edges ea and eb cannot become interior to both (so that the
     edge-edge group reports no contact whatever the distance); 0 when they may be
     interior now or soon, or the edges are near parallel.  docs/physics.md, "Work

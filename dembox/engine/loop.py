@@ -225,8 +225,9 @@ def _open_group(c, g, law, geo, hand_back):
 def edge_group_contact(c, g, geo, wv, useful_gap):
     """Edge-edge group g now: (kind, overlap, point, normal, gap, lost), kind 0 when apart.
 
-    gap: when apart, a travel of the two bodies (their odometers' growth, summed) below
-    which the group stays apart, if it exceeds useful_gap, else -inf (not worth
+    gap: when apart, a relative travel of the two bodies (the growth of the pair's
+    odometer, _apart_limit) below which the group stays apart, if it exceeds
+    useful_gap, else -inf (not worth
     computing: the group cannot be skipped); -inf when touching.  It is the distance
     between the two swept edges (a lower bound: segment distance minus the radii), or,
     for edges within reach whose closest points are not interior, the travel before they
@@ -418,8 +419,11 @@ def _evaluate_range(geo, law, st, c, feats, dt, travel, skip, flags, pairs, work
     first = pairs.start[start]
     m = first
     for p in range(start, stop):
+        # the pair's odometer: this step's relative displacement bound added (every block,
+        # every step, skipped or not)
+        pairs.travel[p] += _relative_step_bound(geo, st, travel, pairs.body_i[p], pairs.body_j[p], dt)
         if skip:
-            limit = _apart_limit(geo, pairs, travel, p)
+            limit = _apart_limit(pairs, p)
             if pairs.gap_ref[p] > limit:
                 continue
             for g in range(pairs.start[p], pairs.start[p + 1]):
@@ -430,11 +434,15 @@ def _evaluate_range(geo, law, st, c, feats, dt, travel, skip, flags, pairs, work
             for g in range(pairs.start[p], pairs.start[p + 1]):
                 work[m] = g
                 m += 1
+    p = start
     for q in range(first, m):
-        _evaluate_group(geo, law, st, c, feats, dt, travel, skip, flags, work[q])
+        g = work[q]
+        while g >= pairs.start[p + 1]:      # the block of g (work is in increasing order)
+            p += 1
+        _evaluate_group(geo, law, st, c, feats, dt, travel, skip, flags, g, pairs.travel[p])
     for p in range(start, stop):
-        # (travel is not changed by the evaluation: the same test as above)
-        if skip and pairs.gap_ref[p] > _apart_limit(geo, pairs, travel, p):
+        # (the odometers are not changed by the evaluation: the same test as above)
+        if skip and pairs.gap_ref[p] > _apart_limit(pairs, p):
             continue
         low = math.inf
         touching = 0
@@ -450,12 +458,13 @@ def _evaluate_range(geo, law, st, c, feats, dt, travel, skip, flags, pairs, work
 def evaluate_contacts(geo, law, st, c, feats, dt, travel, skip, flags, pairs, work, parallel):
     """Contact geometry and forces of every group (Eqs. 1-4), history updated in place.
 
-    travel[b, 0]: free body b's odometer, a bound on the length of the path of any of its
-    core points (kick_and_check adds the next step's displacement bound to it), and
-    travel[b, 1] the last step's bound.  skip: leave out the groups proven apart (see
-    _apart_limit), and the pair blocks all of whose groups are; False evaluates every
-    group, with the same result.  pairs: the groups' pair blocks (model.Pairs; their
-    summaries are updated); work: scratch of one entry per group.
+    travel[b, 1]: free body b's displacement bound of the step just drifted (any of its
+    core points moved at most that far; kick_and_check and displacement_since_rebuild
+    set it for the next drift); travel[b, 0], its odometer since the rebuild, is not
+    used here.  skip: leave out the groups proven apart (see _apart_limit), and the pair
+    blocks all of whose groups are; False evaluates every group, with the same result.
+    pairs: the groups' pair blocks (model.Pairs; their odometers and summaries are
+    updated: call it once per drift); work: scratch of one entry per group.
     flags[i] = FLAG_LOST for the free body i of a group whose deep contact could not be
     followed (vertex_group_contact); other entries are left as they are."""
     n = pairs.body_i.shape[0]
@@ -468,31 +477,24 @@ def evaluate_contacts(geo, law, st, c, feats, dt, travel, skip, flags, pairs, wo
 
 
 @njit(cache=True, _nrt=False, inline='always')
-def _travel_sum(geo, c, travel, g, column):
-    """travel[:, column] of the two bodies of group g summed (a support does not move)."""
-    j = c.body_j[g]
-    return travel[c.body_i[g], column] + (travel[j, column] if j < geo.nfree else 0.0)
-
-
-@njit(cache=True, _nrt=False, inline='always')
-def _handover_limit(geo, st, c, travel, g, dt):
+def _handover_limit(bound):
     """The overlap beyond which a contact that starts (or opens) in this step must have
     been there before (or be there still) but for the group that carries it: a take-over
-    (a hand-back); _approach_bound with the rounding pads."""
-    return _approach_bound(geo, st, c, travel, g, dt) * (1.0 + HANDOVER_REL_PAD) + HANDOVER_ABS_PAD
+    (a hand-back); bound: _relative_step_bound of the pair, padded for the rounding."""
+    return bound * (1.0 + HANDOVER_REL_PAD) + HANDOVER_ABS_PAD
 
 
 @njit(cache=True, _nrt=False, inline='always')
-def _approach_bound(geo, st, c, travel, g, dt):
-    """A bound on how much the distance between any core point of body_i of group g and
-    any core point of body_j changed in the step just drifted: |dt (v_i - v_j)| (the
-    drift moved each body by dt times its half-step velocity, st.vel now) plus, for each
-    body, its step bound travel[b, 1] less its translation |dt v_b|: the sweep of its
-    core by the rotation and the rounding pad (loop._displacement_and_step).  So a group
-    apart at the last step overlaps by at most this now, and one that separated
-    overlapped by at most this at the last step."""
-    i = c.body_i[g]
-    j = c.body_j[g]
+def _relative_step_bound(geo, st, travel, i, j, dt):
+    """A bound on how much the distance between any core point of body i and any core
+    point of body j (a free body or a support) changed in the step just drifted:
+    |dt (v_i - v_j)| (the drift moved each body by dt times its half-step velocity,
+    st.vel now) plus, for each body, its step bound travel[b, 1] less its translation
+    |dt v_b|: the sweep of its core by the rotation and the rounding pad
+    (_displacement_and_step).  So a group apart at the last step overlaps by at most this
+    now, one that separated overlapped by at most this at the last step, and any feature
+    distance of the pair changed by at most this (a common translation of the two
+    bodies changes none)."""
     vi = st.vel[i]
     ti = dt * math.sqrt(vi[0] * vi[0] + vi[1] * vi[1] + vi[2] * vi[2])
     rest = max(0.0, travel[i, 1] - ti)
@@ -506,31 +508,32 @@ def _approach_bound(geo, st, c, travel, g, dt):
 
 
 @njit(cache=True, _nrt=False, inline='always')
-def _apart_limit(geo, pairs, travel, p):
+def _apart_limit(pairs, p):
     """The gap_ref above which a group of pair block p is proven apart, so that its
     evaluation can be left out.
 
-    O_b(t) = travel[b, 0], the odometer of body b, bounds the
-    length of the path of any of its core points, so between two evaluations at s and t
-    such a point has moved at most O_b(t) - O_b(s).  When the group was apart at s with
-    gap(s), a travel of the two bodies below which it stays apart (a lower bound on its
-    feature distance minus the radii, or for edges the travel before their closest points
-    can become interior), gap_ref = gap(s) + O_i(s) + O_j(s), and
-    O_i(t) + O_j(t) - O_i(s) - O_j(s) < gap(s), i.e. gap_ref > O_i(t) + O_j(t),
-    proves it still apart at t: it has no history (kind 0, fn 0), its evaluation would
-    write nothing, so it is left out.  gap_ref is -inf for touching groups, after every
-    rebuild and when no useful bound is known.  The limit is O_i(t) + O_j(t) with a
-    relative and an absolute margin for the rounding of the sums."""
-    j = pairs.body_j[p]
-    total = travel[pairs.body_i[p], 0] + (travel[j, 0] if j < geo.nfree else 0.0)
-    return total * (1.0 + 1.0e-12) + 1.0e-15
+    P(t) = pairs.travel[p], the pair's odometer (the sum, over the steps since the
+    rebuild, of _relative_step_bound), bounds how much any feature distance of the pair
+    has changed, so between two evaluations at s and t by at most P(t) - P(s): the
+    relative motion of the two bodies, not their paths (a mass sliding as a block proves
+    its pairs apart for as long as it does not deform).  When the group was apart at s
+    with gap(s), a relative travel below which it stays apart (a lower bound on its
+    feature distance minus the radii, or for edges the travel before their closest
+    points can become interior), gap_ref = gap(s) + P(s), and P(t) - P(s) < gap(s), i.e.
+    gap_ref > P(t), proves it still apart at t: it has no history (kind 0, fn 0), its
+    evaluation would write nothing, so it is left out.  gap_ref is -inf for touching
+    groups, after every rebuild and restore and when no useful bound is known.  The
+    limit is P(t) with a relative and an absolute margin for the rounding of the sums."""
+    return pairs.travel[p] * (1.0 + 1.0e-12) + 1.0e-15
 
 
 @njit(cache=True, _nrt=False, inline='always')
-def _evaluate_group(geo, law, st, c, feats, dt, travel, skip, flags, g):
-    # a gap bound is worth computing only when it exceeds a step's travel (else it would
-    # not skip even the next step)
-    step_sum = _travel_sum(geo, c, travel, g, 1) if skip else math.inf
+def _evaluate_group(geo, law, st, c, feats, dt, travel, skip, flags, g, pair_travel):
+    # the pair's relative displacement bound of the step: a gap bound is worth computing
+    # only when it exceeds it (else it would not skip even the next step), and it tells
+    # hand-overs from approaches and separations
+    bound = _relative_step_bound(geo, st, travel, c.body_i[g], c.body_j[g], dt)
+    step_sum = bound if skip else math.inf
     if c.side[g] == SIDE_EDGE_EDGE:
         kind, h, px, py, pz, nx, ny, nz, gap, lost = edge_group_contact(c, g, geo, st.world_vertices,
                                                                         step_sum)
@@ -542,11 +545,10 @@ def _evaluate_group(geo, law, st, c, feats, dt, travel, skip, flags, g):
         flags[c.body_i[g]] = FLAG_LOST      # the same value from any thread
     if kind == KIND_NONE:
         if c.kind[g] != KIND_NONE or c.fn[g] != 0.0:
-            hand_back = c.kind[g] != KIND_NONE and dt > 0.0 and c.overlap[g] > _handover_limit(
-                geo, st, c, travel, g, dt)
+            hand_back = c.kind[g] != KIND_NONE and dt > 0.0 and c.overlap[g] > _handover_limit(bound)
             _open_group(c, g, law, geo, hand_back)
         if skip:
-            c.gap_ref[g] = gap + _travel_sum(geo, c, travel, g, 0)
+            c.gap_ref[g] = gap + pair_travel
         return
     if skip:
         c.gap_ref[g] = -math.inf
@@ -559,7 +561,7 @@ def _evaluate_group(geo, law, st, c, feats, dt, travel, skip, flags, g):
     kt = law.kt[mi, mj]
     mu = law.mu[mi, mj]
     was_open = c.kind[g] == KIND_NONE
-    if was_open and dt > 0.0 and h > _handover_limit(geo, st, c, travel, g, dt):
+    if was_open and dt > 0.0 and h > _handover_limit(bound):
         # a take-over (docs/physics.md): no approach within the step can have made this
         # overlap (had the group been apart at the last step, h would be at most the
         # bound), so it was already there, carried by another group of the pair or by

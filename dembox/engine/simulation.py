@@ -137,7 +137,8 @@ class Simulation:
 
     def _pairs_of(self, c: Contacts) -> Pairs:
         """The pair blocks of the contact groups c (model.Pairs), with their summaries."""
-        return Pairs(*neighbors.pair_blocks(self.model.nbody, c.body_i, c.body_j, c.gap_ref, c.kind))
+        blocks = neighbors.pair_blocks(self.model.nbody, c.body_i, c.body_j, c.gap_ref, c.kind)
+        return Pairs(*blocks, travel=np.zeros(blocks[1].shape[0]))
 
     # ------------------------------------------------------------------ scene changes
     def remove_supports(self, names) -> None:
@@ -491,10 +492,11 @@ class Simulation:
             getattr(st, name)[...] = ckpt[name]
         c = empty_contacts(np.asarray(ckpt["contact_body_i"]).shape[0])
         for name in CONTACT_FIELDS:
-            # checkpoints written before groups were skipped, or with the gap bounds of the
-            # displacement since the rebuild: no gap is known (gap_ref stays -inf); written
-            # before hand-overs were booked: none booked so far (added_handover 0)
-            if "contact_" + name in ckpt and (name != "gap_ref" or "travel" in ckpt):
+            # the gap bounds are not restored: they refer to the pair odometers, which start
+            # again from 0 (gap_ref -inf: every group is evaluated at the next step; the
+            # results do not depend on what is skipped); checkpoints written before
+            # hand-overs were booked: none booked so far (added_handover 0)
+            if "contact_" + name in ckpt and name != "gap_ref":
                 getattr(c, name)[...] = ckpt["contact_" + name]
         self.contacts_ = c
         self.work = np.empty(self.contacts_.body_i.shape[0], np.int64)
