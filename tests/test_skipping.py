@@ -52,18 +52,7 @@ def test_gap_bounds_never_exceed_the_true_distances():
         pb = R.T @ (p - st.pos[other])                     # the vertex in the other body's frame
         got = listed_features_distance_bound(pb[0], pb[1], pb[2], f.ftype, f.findex, int(c.feat_start[g]),
                                              int(c.feat_stop[g]), geo)
-        true = np.inf
-        for k in range(c.feat_start[g], c.feat_stop[g]):
-            t, idx = int(f.ftype[k]), int(f.findex[k])
-            if t == FEATURE_FACE:
-                face = idx - geo.shape_face_start[geo.shape_index[other]] + geo.face_start[other]
-                true = min(true, _polygon_distance(p, face, geo, wv, wn))
-            elif t == FEATURE_EDGE:
-                e = idx - geo.shape_edge_start[geo.shape_index[other]] + geo.edge_start[other]
-                true = min(true, _point_segment(p, wv[geo.edges[e, 0]], wv[geo.edges[e, 1]]))
-            else:
-                v = idx - geo.shape_vert_start[geo.shape_index[other]] + geo.vert_start[other]
-                true = min(true, np.linalg.norm(wv[v] - p))
+        true = _true_listed_distance(sim, g)
         assert got <= true + 1e-12, (g, got, true)           # a lower bound ...
         ratios.append(got / true if true > 0 else 1.0)
         exact += abs(got - true) <= 1e-12
@@ -71,6 +60,27 @@ def test_gap_bounds_never_exceed_the_true_distances():
     assert len(ratios) > 50
     # ... and a tight one: exact for vertices, edges and faces the vertex projects into
     assert exact > 0.8 * len(ratios) and np.median(ratios) > 0.999, (exact, len(ratios), np.median(ratios))
+
+
+def _true_listed_distance(sim, g):
+    """The true distance of vertex group g's vertex to its listed features (brute force)."""
+    geo, st, c, f = sim.model.geometry, sim.state, sim.contacts_, sim.features
+    wv, wn = st.world_vertices, st.world_normals
+    other = int(c.body_j[g]) if c.side[g] == SIDE_VERTEX_OF_I else int(c.body_i[g])
+    p = wv[int(c.vertex[g])]
+    true = np.inf
+    for k in range(c.feat_start[g], c.feat_stop[g]):
+        t, idx = int(f.ftype[k]), int(f.findex[k])
+        if t == FEATURE_FACE:
+            face = idx - geo.shape_face_start[geo.shape_index[other]] + geo.face_start[other]
+            true = min(true, _polygon_distance(p, face, geo, wv, wn))
+        elif t == FEATURE_EDGE:
+            e = idx - geo.shape_edge_start[geo.shape_index[other]] + geo.edge_start[other]
+            true = min(true, _point_segment(p, wv[geo.edges[e, 0]], wv[geo.edges[e, 1]]))
+        else:
+            v = idx - geo.shape_vert_start[geo.shape_index[other]] + geo.vert_start[other]
+            true = min(true, np.linalg.norm(wv[v] - p))
+    return true
 
 
 def _state(sim):
@@ -286,3 +296,85 @@ def test_a_block_sliding_fast_keeps_its_apart_groups_skipped():
     assert np.all(c.kind == 0) and c.kind.size > 500
     skipped = c.gap_ref > np.repeat(p.travel, np.diff(p.start))
     assert skipped.sum() > 0.95 * c.kind.size, (skipped.sum(), c.kind.size)
+
+
+def _stored_bound_violations(sim):
+    """The groups whose stored gap bound, less their pair's odometer (what is left of it
+    now, loop._apart_limit), exceeds what the group really has left: for a vertex group
+    the true distance to its listed features less the radii; for an edge-edge group
+    whose closest points are interior, the segment distance less the radii (a travel of
+    that much straight along the common normal makes it touch).  Returns (checked,
+    violations)."""
+    from dembox.engine.detection import edge_edge_contact
+    geo, st, c, p = sim.model.geometry, sim.state, sim.contacts_, sim.pairs
+    left = c.gap_ref - np.repeat(p.travel, np.diff(p.start))
+    checked, bad = 0, []
+    for g in np.flatnonzero(np.isfinite(c.gap_ref) & (left > 0.0)):
+        rsum = geo.radius[c.body_i[g]] + geo.radius[c.body_j[g]]
+        if c.side[g] == SIDE_EDGE_EDGE:
+            ok, dist = edge_edge_contact(int(c.vertex[g]), int(c.other[g]), geo, st.world_vertices)[:2]
+            if not ok:
+                continue
+            true = dist - rsum
+        else:
+            true = _true_listed_distance(sim, g) - rsum
+        checked += 1
+        if left[g] > true + 1e-12:
+            bad.append((int(g), float(left[g]), float(true)))
+    return checked, bad
+
+
+def test_stored_gap_bounds_hold_through_rebuilds():
+    """A heap of 30 bricks falling and piling up (many list rebuilds, the gap bounds of
+    the groups kept carried over each, neighbors.transfer_history): every 250 steps
+    from the landing on,
+    what is left of each stored gap bound never exceeds the true gap (1e-12 m: the
+    rounding of the distances)."""
+    sim = _heap(np.random.default_rng(3), 30, 0.0, lattice=True)
+    sim.initialise()
+    sim.advance(8000)                     # falling apart on the lattice, before the landing
+    checked = 0
+    rebuilds = sim.rebuilds
+    for _ in range(48):
+        sim.advance(250)
+        n, bad = _stored_bound_violations(sim)
+        assert not bad, bad[:5]
+        checked += n
+    assert sim.rebuilds > rebuilds + 5
+    assert checked > 2000, checked
+
+
+def _until_rebuild(sims, limit=400):
+    """Advance the simulations one step at a time, together, until the first one rebuilds
+    its lists (they all do, at the same step: the same motion)."""
+    start = sims[0].rebuilds
+    for _ in range(limit):
+        for sim in sims:
+            sim.advance(1)
+        if sims[0].rebuilds > start:
+            assert all(sim.rebuilds == sims[0].rebuilds for sim in sims)
+            return
+    raise AssertionError("no rebuild")
+
+
+def test_a_rebuild_keeps_the_gap_bounds_of_the_groups_it_keeps():
+    """The 27-brick block at 1 m/s, just after its first list rebuild (the pair
+    odometers back to 0): more than 95 % of the groups are still proven apart (with
+    margins carried over from the old lists, not evaluated again), and each margin is a
+    true lower bound; the run goes on bit-identical to one without skipping."""
+    a = _sliding_block(skip=False)
+    b = _sliding_block(skip=True)
+    _until_rebuild([a, b])
+    c, p = b.contacts_, b.pairs
+    assert not np.any(p.travel)
+    skipped = c.gap_ref > 1.0e-15
+    assert np.all(c.kind == 0)
+    assert skipped.sum() > 0.95 * c.kind.size, (skipped.sum(), c.kind.size)
+    n, bad = _stored_bound_violations(b)
+    assert not bad and n > 0.2 * c.kind.size, (n, bad[:5])     # (edge pairs not interior: unchecked)
+    for sim in (a, b):
+        sim.advance(50)
+    sa, sb = _state(a), _state(b)
+    for k in sa:
+        assert sa[k].tobytes() == sb[k].tobytes(), k
+

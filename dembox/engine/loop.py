@@ -32,6 +32,7 @@ from .detection import (FEATURE_FACE, FEATURE_NONE, FEATURE_VERTEX, KIND_EDGE_ED
                         edge_edge_contact, edge_interior_margin, listed_features_distance_bound,
                         segment_distance, vertex_kind)
 from .geometry import quat_multiply, quat_to_matrix_into
+from .neighbors import odometer_limit
 
 STATUS_OK = 0
 STATUS_REBUILD = 1
@@ -522,9 +523,11 @@ def _apart_limit(pairs, p):
     points can become interior), gap_ref = gap(s) + P(s), and P(t) - P(s) < gap(s), i.e.
     gap_ref > P(t), proves it still apart at t: it has no history (kind 0, fn 0), its
     evaluation would write nothing, so it is left out.  gap_ref is -inf for touching
-    groups, after every rebuild and restore and when no useful bound is known.  The
-    limit is P(t) with a relative and an absolute margin for the rounding of the sums."""
-    return pairs.travel[p] * (1.0 + 1.0e-12) + 1.0e-15
+    groups, after a restore and when no useful bound is known; a rebuild carries the
+    margin left, gap_ref - P, over to the groups it keeps where it still holds
+    (neighbors.transfer_history).  The limit is P(t) with a relative and an absolute
+    margin for the rounding of the sums."""
+    return odometer_limit(pairs.travel[p])
 
 
 @njit(cache=True, _nrt=False, inline='always')

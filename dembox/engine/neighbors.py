@@ -677,13 +677,54 @@ def _less(ai, aj, ak, bi, bj, bk):
     return ak < bk
 
 
+@njit(cache=True, _nrt=False, inline='always')
+def odometer_limit(travel):
+    """A pair odometer reading (m) padded for the rounding of its sums: a gap bound
+    above it proves the group apart (loop._apart_limit)."""
+    return travel * (1.0 + 1.0e-12) + 1.0e-15
+
+
+@njit(cache=True, _nrt=False, inline='always')
+def _feature_rank(ftype, findex):
+    """The order of a group's listed features (_vertex_groups: faces, edges, vertices,
+    each by increasing shape-table index)."""
+    rank = 0 if ftype == FEATURE_FACE else (1 if ftype == FEATURE_EDGE else 2)
+    return rank * (1 << 40) + findex
+
+
+@njit(cache=True, _nrt=False, inline='always')
+def _features_within(new_feats, n_start, n_stop, old_feats, o_start, o_stop):
+    """Whether every feature of a new group's list is in the old group's list (both in
+    _feature_rank order): the old gap bound then holds for the new list too (the
+    distance to fewer features can only be larger)."""
+    q = o_start
+    for f in range(n_start, n_stop):
+        r = _feature_rank(new_feats.ftype[f], new_feats.findex[f])
+        while q < o_stop and _feature_rank(old_feats.ftype[q], old_feats.findex[q]) < r:
+            q += 1
+        if q == o_stop or _feature_rank(old_feats.ftype[q], old_feats.findex[q]) != r:
+            return False
+        q += 1
+    return True
+
+
 @njit(cache=True, _nrt=False)
-def transfer_history(old, n_old, new, law, geo, energy):
-    """Copy the force history of groups kept across a rebuild (same (i, j, key)).
+def transfer_history(old, n_old, new, law, geo, energy, old_feats, new_feats, old_block_start,
+                     old_block_travel):
+    """Copy the force history of groups kept across a rebuild (same (i, j, key)), and
+    their gap bounds (loop._apart_limit) where these still hold.
 
     Both lists are sorted by (i, j, key).  The cumulative dissipation and added
     energy of the groups that disappear move to the global accumulators (loop.E_*;
     elastic energy a dropped group still held, if any, counts as dissipated).
+
+    Gap bounds: an apart group kept, with gap_ref proven against its pair block's
+    odometer P (old_block_start, old_block_travel: the old model.Pairs), had at the
+    rebuild at least the margin gap_ref - P left; the new pair odometers restart
+    from 0, so that margin (less the rounding pad of the limit) is its new gap_ref.
+    It holds for an edge-edge group (the same two edges) and for a vertex group
+    whose new feature list is within the old one; the other groups get -inf (not
+    known: evaluated at the next step).
 
     Returns how many of the dropped groups were touching with an overlap beyond
     r_i + r_j: deep contacts whose features left the lists (a touching contact of
@@ -691,6 +732,7 @@ def transfer_history(old, n_old, new, law, geo, energy):
     drops its contacts too)."""
     lost = 0
     p = 0
+    block = 0
     n_new = new.body_i.shape[0]
     for c in range(n_new):
         while p < n_old and _less(old.body_i[p], old.body_j[p], old.key[p],
@@ -699,6 +741,14 @@ def transfer_history(old, n_old, new, law, geo, energy):
             p += 1
         if (p < n_old and old.body_i[p] == new.body_i[c] and old.body_j[p] == new.body_j[c]
                 and old.key[p] == new.key[c]):
+            if old.gap_ref[p] > -math.inf:
+                while old_block_start[block + 1] <= p:
+                    block += 1
+                margin = old.gap_ref[p] - odometer_limit(old_block_travel[block])
+                if margin > 0.0 and (new.side[c] == SIDE_EDGE_EDGE or _features_within(
+                        new_feats, new.feat_start[c], new.feat_stop[c],
+                        old_feats, old.feat_start[p], old.feat_stop[p])):
+                    new.gap_ref[c] = margin
             new.kind[c] = old.kind[p]
             new.fn[c] = old.fn[p]
             new.overlap[c] = old.overlap[p]

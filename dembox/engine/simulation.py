@@ -191,14 +191,16 @@ class Simulation:
         old = self.contacts_
         rsum_old = geo.radius[old.body_i] + geo.radius[old.body_j]
         deep_old = (old.kind != 0) & (old.overlap > rsum_old)
-        lost = neighbors.transfer_history(old, old.body_i.shape[0], new, self.law, geo, self.energy_acc)
+        features = Features(ftype=f_type, findex=f_index)
+        lost = neighbors.transfer_history(old, old.body_i.shape[0], new, self.law, geo, self.energy_acc,
+                                          self.features, features, self.pairs.start, self.pairs.travel)
         self.contacts_ = new
         self.work = np.empty(new.body_i.shape[0], np.int64)
-        self.features = Features(ftype=f_type, findex=f_index)
+        self.features = features
         self.pairs = self._pairs_of(new)
         self.ref_pos[...] = st.pos
         self.ref_quat[...] = st.quat
-        self.travel[:, 0] = 0.0              # the new groups know no gap yet (gap_ref = -inf)
+        self.travel[:, 0] = 0.0              # the body odometers restart (a diagnostic)
         self.counts[1] += 1
         if lost and not removing_supports:
             ratio = float(np.max(old.overlap[deep_old] / rsum_old[deep_old]))
