@@ -378,3 +378,32 @@ def test_a_rebuild_keeps_the_gap_bounds_of_the_groups_it_keeps():
     for k in sa:
         assert sa[k].tobytes() == sb[k].tobytes(), k
 
+
+
+def test_the_skin_changes_the_work_not_the_motion():
+    """The same heap falling and piling up (0.18 s) with skins of 1.2, 2.1 and 3.2 mm:
+    the lists are rebuilt at other times (about 370, 210 and 140 rebuilds), with other
+    candidate groups, yet positions, orientations, velocities and angular momenta come
+    out bit-identical: a group outside the contact has no force and no history wherever
+    the lists put it, and the forces on a body are summed over its touching groups in
+    the same order.  Energy terms agree to 1e-12 of the dissipated energy (the
+    dissipation of groups dropped at a rebuild moves to the accumulators at other
+    times, so it is summed in another order)."""
+    runs = []
+    for skin in (0.0021, 0.0012, 0.0032):
+        sim = _heap(np.random.default_rng(3), 30, 0.0, lattice=True)
+        sim.skin = skin
+        sim.initialise()
+        sim.advance(20000)
+        runs.append(sim)
+    base = runs[0]
+    assert len({sim.rebuilds for sim in runs}) == 3
+    assert runs[1].rebuilds > 1.4 * base.rebuilds and runs[2].rebuilds < 0.8 * base.rebuilds
+    e0 = base.energies()
+    assert e0["dissipated"] > 0.01
+    for sim in runs[1:]:
+        for name in ("pos", "quat", "vel", "angmom"):
+            assert getattr(sim.state, name).tobytes() == getattr(base.state, name).tobytes(), name
+        e = sim.energies()
+        for k in e0:
+            assert abs(e[k] - e0[k]) <= 1e-12 * e0["dissipated"], (k, e[k], e0[k])
