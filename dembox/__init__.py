@@ -3,6 +3,13 @@ import os as _os
 
 __version__ = "0.1.0"
 
+#: the revision of the model's results: raised whenever a change of the engine alters a
+#: trajectory (a change that only saves work keeps it).  Saved packings are keyed by it
+#: and run files record it; a run file of another revision is not resumed (it would mix
+#: two models).  1: up to the contact hand-overs; 2: a contact that takes over an
+#: existing overlap starts on the unloading line (docs/physics.md, "Hand-overs").
+PHYSICS_VERSION = 2
+
 # A process started by one of ours (a worker of a study, of Dask) inherits the kernel cache
 # directory that dembox.engine chose (NUMBA_CACHE_DIR under ~/.cache/dembox/numba/<hash>);
 # forget it, so that dembox.engine sets it again itself and files the kernels by their place

@@ -173,7 +173,9 @@ def info(runfile, rebound, as_json):
         _fail(f"{runfile}: {exc}")
     with run:
         out = {"file": str(runfile), "title": run.title, "status": run.status,
-               "dembox_version": run.dembox_version, "created": run.created, "updated": run.updated}
+               "dembox_version": run.dembox_version, "created": run.created, "updated": run.updated,
+               "physics_version": (int(run.attrs["physics_version"]) if "physics_version" in run.attrs
+                                   else None)}
         total = run.attrs.get("total_steps")
         dt = run.attrs.get("dt")
         ck = run.checkpoint_attrs
@@ -218,6 +220,9 @@ def info(runfile, rebound, as_json):
     if state == "running":
         state += " (or stopped without warning: resume with --resume)"
     click.echo(f"  status:      {state}")
+    physics = out["physics_version"]
+    click.echo(f"  written by:  dembox {out['dembox_version'] or '?'}, physics version "
+               f"{physics if physics is not None else '? (not recorded)'}")
     if "failure" in out:
         click.echo(f"  failure:     {out['failure']}")
     if out["checkpoint_step"] is not None and out["total_steps"]:

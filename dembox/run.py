@@ -579,12 +579,12 @@ def _end_stage(scenario, model, sim, runner, reason, rows, checkpoint) -> dict:
 
 
 def _packing_meta(scenario, model, sim, runner, k) -> dict:
-    from . import __version__
+    from . import PHYSICS_VERSION, __version__
     return {"scenario_source": str(scenario.source), "scenario_title": scenario.title,
             "stage": runner.plan[k].name, "stage_index": int(k), "step": int(sim.step),
             "time": float(sim.time), "dt": float(sim.dt), "nbody": int(model.nbody),
             "nfree": int(model.nfree), "body_names_sha256": _names_hash(model),
-            "dembox_version": __version__,
+            "dembox_version": __version__, "physics_version": int(PHYSICS_VERSION),
             "created": _time.strftime("%Y-%m-%dT%H:%M:%SZ", _time.gmtime())}
 
 

@@ -29,6 +29,8 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+from . import PHYSICS_VERSION
+
 import numpy as np
 import tomli_w
 
@@ -324,7 +326,8 @@ def packing_key(scenario, model, k: int) -> str:
 
     The scenario document (as parsed) without what cannot change that state: the
     title, the output file and checkpoint interval, the [analysis] table, the stages
-    after k and the save_state file names; plus the time step and Verlet skin actually used.  Fills
+    after k and the save_state file names; plus the time step and Verlet skin actually used
+    and the engine's PHYSICS_VERSION (a packing settled by another model is not reused).  Fills
     are part of the document (their spec and seed), and so are the shapes,
     materials, base and stage interactions, supports, gravity and snapshot interval
     (rest is checked at snapshots)."""
@@ -338,7 +341,7 @@ def packing_key(scenario, model, k: int) -> str:
     for st in stages:
         st.pop("save_state", None)
     doc["stages"] = stages
-    payload = {"packing_format": PACKING_VERSION, "scenario": doc,
+    payload = {"packing_format": PACKING_VERSION, "physics": PHYSICS_VERSION, "scenario": doc,
                "dt": repr(float(model.time_step.dt)), "skin": repr(float(model.skin))}
     return hashlib.sha256(tomli_w.dumps(_sorted_recursively(payload)).encode("utf-8")).hexdigest()
 

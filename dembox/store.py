@@ -69,6 +69,7 @@ RESERVED_ROOT_ATTRS = frozenset(
         "created",
         "updated",
         "dembox_version",
+        "physics_version",
         "run_id",
         "commits",
     }
@@ -114,6 +115,12 @@ class SeriesSpec:
 def _now() -> str:
     t = _dt.datetime.now(_dt.timezone.utc)
     return t.strftime("%Y-%m-%dT%H:%M:%S.") + f"{t.microsecond // 1000:03d}Z"
+
+
+def _physics_version() -> int:
+    from dembox import PHYSICS_VERSION
+
+    return int(PHYSICS_VERSION)
 
 
 def _dembox_version() -> str:
@@ -532,6 +539,7 @@ class RunStore:
                 f.attrs["created"] = now
                 f.attrs["updated"] = now
                 f.attrs["dembox_version"] = _dembox_version()
+                f.attrs["physics_version"] = np.int64(_physics_version())
                 f.attrs["run_id"] = run_id
                 f.attrs["commits"] = np.int64(0)
                 for k, v in user_attrs.items():
@@ -589,7 +597,9 @@ class RunStore:
 
         Deletes a stray ``<path>.tmp`` left by a killed commit.  Raises
         StoreError if the file is missing, is not a dembox run file, was
-        started from a different scenario (hash differs), or has no checkpoint.
+        started from a different scenario (hash differs) or by another revision of
+        the model (``physics_version``; files written before it was recorded have
+        none and are resumed), or has no checkpoint.
         """
         path = pathlib.Path(path)
         _remove_if_exists(_tmp_path(path))
@@ -601,6 +611,13 @@ class RunStore:
                     f"the scenario changed since the run started: {path} was started from a scenario "
                     f"with hash {file_hash}, the scenario now has hash {scenario_hash}; "
                     f"start a new run (or restore the original scenario) instead of resuming"
+                )
+            file_physics = f.attrs.get("physics_version")
+            if file_physics is not None and int(file_physics) != _physics_version():
+                raise StoreError(
+                    f"{path} was computed by another revision of the model (physics version "
+                    f"{int(file_physics)}, this dembox has {_physics_version()}): resuming it would mix two "
+                    f"models; start it again (or resume it with the dembox that started it)"
                 )
             if "checkpoint" not in f:
                 raise StoreError(

@@ -115,6 +115,29 @@ def test_resume_refuses_a_changed_scenario(tmp_path):
     assert (tmp_path / "x.h5").read_bytes() == before
 
 
+def test_resume_refuses_a_run_of_another_revision_of_the_model(tmp_path):
+    """A run file records dembox.PHYSICS_VERSION; one written by another revision is
+    not resumed (the two halves would come from two models): status 2, the reason,
+    the file untouched.  dembox info shows the revision."""
+    import h5py
+
+    import dembox
+    sc_path = write_scenario(drop_doc(), tmp_path / "drop.toml")
+    out = tmp_path / "x.h5"
+    run_scenario(load_scenario(sc_path), out, quiet=True, stop_after_steps=100)
+    with read_run(out) as run:
+        assert int(run.attrs["physics_version"]) == dembox.PHYSICS_VERSION
+    r = CliRunner().invoke(main, ["info", str(out)])
+    assert f"physics version {dembox.PHYSICS_VERSION}" in r.output, r.output
+    with h5py.File(out, "r+") as f:
+        f.attrs["physics_version"] = np.int64(dembox.PHYSICS_VERSION - 1)
+    before = out.read_bytes()
+    r = CliRunner().invoke(main, ["run", sc_path, "-o", str(out), "--resume", "--quiet"])
+    assert r.exit_code == 2, r.output
+    assert "another revision of the model" in r.output and f"physics version {dembox.PHYSICS_VERSION - 1}" in r.output
+    assert out.read_bytes() == before
+
+
 def _run_and_interrupt(sc_path, out, after):
     """`dembox run` in a subprocess, SIGINT `after` s once the run file exists:
     (exit status, stderr, seconds from the signal to the exit)."""

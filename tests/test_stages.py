@@ -260,6 +260,19 @@ def test_packing_key_ignores_output_and_later_stages(tmp_path):
         assert packing_key(s, build_model(s), 0) != key
 
 
+def test_a_packing_settled_by_another_revision_of_the_model_is_not_reused(tmp_path, monkeypatch):
+    """The key holds dembox.PHYSICS_VERSION: a packing saved before a change of the
+    engine's results is not loaded by the new engine (it would not settle the same)."""
+    from dembox import stages
+    from dembox.model import build_model
+
+    sc = scenario(packing_doc(tmp_path))
+    model = build_model(sc)
+    key = stages.packing_key(sc, model, 0)
+    monkeypatch.setattr(stages, "PHYSICS_VERSION", stages.PHYSICS_VERSION + 1)
+    assert stages.packing_key(sc, model, 0) != key
+
+
 # ----------------------------------------------------------------------------- refusals
 def refuse(doc, key, *fragments):
     with pytest.raises(ScenarioError) as info:
