@@ -47,9 +47,14 @@ Features = namedtuple("Features", ["ftype", "findex"])
 #: groups' gap_ref (the whole block is left out while it proves the pair apart); touching:
 #: the block's touching groups after the last evaluation (the force sums skip blocks with
 #: none); body_start / body_pairs: CSR of the blocks of each body, in increasing order;
-#: travel: the pair's odometer since the blocks were derived (m, loop._apart_limit)
+#: travel: the pair's odometer since the blocks were derived (m, loop._apart_limit);
+#: hot_index / hot_start: the groups held in the dense working copy while the engine
+#: steps (Simulation, "hot groups"): their indices (increasing), and for each block the
+#: range hot_start[p]:hot_start[p + 1] of them that belong to it (all zero: none);
+#: cold_gap: the smallest gap_ref of the block's other groups while there are hot ones
+#: (the listing passes over them while it proves them apart; -inf: not known, listed)
 Pairs = namedtuple("Pairs", ["start", "body_i", "body_j", "gap_ref", "touching", "body_start", "body_pairs",
-                             "travel"])
+                             "travel", "hot_start", "hot_index", "cold_gap"])
 
 #: state arrays written to checkpoints (all of them are needed to resume bit for bit)
 STATE_FIELDS = ("pos", "quat", "vel", "angvel", "angmom", "acc", "angacc", "force", "torque")

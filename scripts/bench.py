@@ -104,14 +104,16 @@ def step_phases(sim, n_steps: int) -> dict:
     par = sim.parallel
     t = {"motion": 0.0, "contacts": 0.0, "sums": 0.0}
     snapshot = sim.checkpoint()
+    sim._hot_enter()        # the kernels as Simulation.advance runs them (the hot groups' copy)
+    c, hot = sim.contacts_, sim.hot
     for _ in range(n_steps):
         t0 = time.perf_counter()
         loop.drift(geo, st, sim.dt, par)
         t1 = time.perf_counter()
-        loop.evaluate_contacts(geo, law, st, c, f, sim.dt, sim.travel, sim.skip_apart, sim.flags, sim.pairs, sim.work,
-                               par)
+        loop.evaluate_contacts(geo, law, st, c, hot, f, sim.dt, sim.travel, sim.skip_apart, sim.flags, sim.pairs,
+                               sim.work, par)
         t2 = time.perf_counter()
-        loop.accumulate_forces(geo, st, c, sim.pairs, par)
+        loop.accumulate_forces(geo, st, c, hot, sim.pairs, par)
         t3 = time.perf_counter()
         loop.kick_and_check(geo, st, sim.model.gravity, sim.dt, sim.flags, sim.ref_pos, sim.ref_quat,
                             sim.moved, sim.travel, par)
@@ -119,6 +121,7 @@ def step_phases(sim, n_steps: int) -> dict:
         t["motion"] += (t1 - t0) + (t4 - t3)
         t["contacts"] += t2 - t1
         t["sums"] += t3 - t2
+    sim._hot_leave()
     sim.restore(snapshot)
     n = sim.model.nfree
     return {f"us_{k}": 1e6 * v / (n_steps * n) for k, v in t.items()}

@@ -15,6 +15,8 @@ figures).  Variants:
   groups it keeps, neighbors.transfer_history);
 * `forget`: every rebuild forgets all gap bounds (the engine before session 7):
   the step after a rebuild evaluates every group; the same results;
+* `cold`: no dense copy of the hot groups (Simulation.use_hot off, the engine before
+  session 8): every group evaluated where it is in the contact arrays; the same results;
 * `VARIANT@SKIN`: with the Verlet skin SKIN (m) instead of the scenario's, the
   lists rebuilt at once after the restore.
 
@@ -57,8 +59,9 @@ def run_variants(sim, ck, variants, steps, rounds):
         for r in range(rounds + 1):
             for v in variants:
                 name, _, skin = v.partition("@")
-                if name not in ("carry", "forget"):
-                    raise SystemExit(f"unknown variant {v!r} (carry, forget, VARIANT@SKIN)")
+                if name not in ("carry", "forget", "cold"):
+                    raise SystemExit(f"unknown variant {v!r} (carry, forget, cold, VARIANT@SKIN)")
+                sim.use_hot = name != "cold"
                 sim.restore(ck)
                 Simulation.rebuild = forgetting if name == "forget" else original
                 sim.skin = float(skin) if skin else skin0
@@ -75,6 +78,7 @@ def run_variants(sim, ck, variants, steps, rounds):
     finally:
         Simulation.rebuild = original
         sim.skin = skin0
+        sim.use_hot = True
     return out
 
 
@@ -110,7 +114,8 @@ def rebuild_profile(sim):
     energy = sim.energy_acc.copy()
     timed("history transfer", lambda: neighbors.transfer_history(old, old.body_i.shape[0], new, sim.law, geo, energy,
                                                                   sim.features, feats, sim.pairs.start,
-                                                                  sim.pairs.travel))
+                                                                  sim.pairs.travel,
+                                                                  np.zeros(new.body_i.shape[0], np.int64)))
     timed("pair blocks", lambda: sim._pairs_of(new))
     print(f"  {pi.shape[0]} body pairs, {g[0].shape[0]} groups, {g[8].shape[0]} candidate features")
 

@@ -92,7 +92,7 @@ def class_costs(sim, reps: int = 7) -> dict:
             c.gap_ref[:] = np.where(mask, -np.inf, np.inf)
             sim.pairs.gap_ref[:] = np.where(np.add.reduceat(mask, sim.pairs.start[:-1]) > 0, -np.inf, np.inf)
             t0 = time.perf_counter()
-            loop.evaluate_contacts(geo, law, st, c, f, 0.0, sim.travel, True, sim.flags, sim.pairs, sim.work,
+            loop.evaluate_contacts(geo, law, st, c, sim.hot, f, 0.0, sim.travel, True, sim.flags, sim.pairs, sim.work,
                                    False)
             walls.append(time.perf_counter() - t0)
         wall = statistics.median(walls)

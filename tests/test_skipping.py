@@ -407,3 +407,36 @@ def test_the_skin_changes_the_work_not_the_motion():
         e = sim.energies()
         for k in e0:
             assert abs(e[k] - e0[k]) <= 1e-12 * e0["dissipated"], (k, e[k], e0[k])
+
+
+def test_the_hot_copy_changes_the_work_not_the_results():
+    """A heap of 30 bricks (on the parallel kernels) falling and piling up for 0.35 s, with
+    the groups the last rebuild found evaluated stepped in their dense copy (Simulation,
+    hot groups) and without it: bit-identical state, contact history, gap bounds and
+    energy terms (the force sums visit every group in index order either way).  The copy
+    is in use: in the pile it holds some of the groups, never most of them, and the
+    contact arrays are whole again after every call (no stand-in left: the gap bounds
+    agree too)."""
+    runs = {}
+    for use_hot in (True, False):
+        sim = _heap(np.random.default_rng(3), 30, 0.0, lattice=True)
+        sim.parallel = True
+        sim.use_hot = use_hot
+        sim.initialise()
+        held = []
+        for _ in range(80):
+            sim.advance(500)
+            c = sim.contacts_
+            assert sim.hot.body_i.size == 0 and sim.pairs.hot_index.size == 0
+            held.append((sim.hot_index.size, c.body_i.size, np.count_nonzero(c.kind)))
+        state = _state(sim)
+        state["gap_ref"] = sim.contacts_.gap_ref.copy()
+        runs[use_hot] = (state, held, sim.energies())
+    (sa, held, ea), (sb, held_cold, eb) = runs[True], runs[False]
+    for k in sa:
+        assert sa[k].tobytes() == sb[k].tobytes(), k
+    assert ea == eb
+    assert all(h == 0 for h, _, _ in held_cold)
+    pile = held[60:]                                              # the last 0.09 s
+    assert min(t for _, _, t in pile) > 20, pile                  # the heap touches
+    assert all(0 < h < 0.5 * g for h, g, _ in pile), pile         # some groups, not most

@@ -411,12 +411,20 @@ PAIR_CHUNK = 8
 
 
 @njit(cache=True, _nrt=False)
-def _evaluate_range(geo, law, st, c, feats, dt, travel, skip, flags, pairs, work, start, stop):
+def _evaluate_range(geo, law, st, c, hot, feats, dt, travel, skip, flags, pairs, work, start, stop):
     """The groups of pair blocks start:stop.  Two passes: a lean loop lists the groups not
     proven apart in work (from the block's first group on), then only these go through
     the (large, inlined) evaluation; one loop with the test inside the evaluation cost
     4-5 times more per skipped group.  A block whose smallest gap_ref proves the pair
-    apart is passed over whole; the blocks evaluated get their summaries anew."""
+    apart is passed over whole; the blocks evaluated get their summaries anew.
+
+    The hot groups of a block (pairs.hot_start[p]:hot_start[p + 1], in the dense copy
+    hot; Simulation, "hot groups") stand in c with gap_ref +inf and kind 0, so that the
+    listing of c passes them over and the summaries count them once, from hot; they are
+    listed after the others, in the same work range (their slot s as -1 - s).  A block
+    with hot groups keeps the smallest gap_ref of its other groups (pairs.cold_gap):
+    while that proves them apart, only its hot groups are listed (a touching pair's
+    block is otherwise listed whole at every step)."""
     first = pairs.start[start]
     m = first
     for p in range(start, stop):
@@ -425,7 +433,8 @@ def _evaluate_range(geo, law, st, c, feats, dt, travel, skip, flags, pairs, work
         pairs.travel[p] += _relative_step_bound(geo, st, travel, pairs.body_i[p], pairs.body_j[p], dt)
         if skip:
             limit = _apart_limit(pairs, p)
-            if pairs.gap_ref[p] > limit:
+            if pairs.gap_ref[p] > limit or pairs.cold_gap[p] > limit:
+                # the whole block, or all of its groups but the hot ones, proven apart
                 continue
             for g in range(pairs.start[p], pairs.start[p + 1]):
                 if not c.gap_ref[g] > limit:
@@ -433,30 +442,60 @@ def _evaluate_range(geo, law, st, c, feats, dt, travel, skip, flags, pairs, work
                     m += 1
         else:
             for g in range(pairs.start[p], pairs.start[p + 1]):
-                work[m] = g
+                if not c.gap_ref[g] == math.inf:        # (a hot group's stand-in)
+                    work[m] = g
+                    m += 1
+    cold_end = m
+    for p in range(start, stop):
+        if skip:
+            limit = _apart_limit(pairs, p)
+            if pairs.gap_ref[p] > limit:
+                continue
+            for s in range(pairs.hot_start[p], pairs.hot_start[p + 1]):
+                if not hot.gap_ref[s] > limit:
+                    work[m] = -1 - s
+                    m += 1
+        else:
+            for s in range(pairs.hot_start[p], pairs.hot_start[p + 1]):
+                work[m] = -1 - s
                 m += 1
     p = start
-    for q in range(first, m):
+    for q in range(first, cold_end):
         g = work[q]
         while g >= pairs.start[p + 1]:      # the block of g (work is in increasing order)
             p += 1
         _evaluate_group(geo, law, st, c, feats, dt, travel, skip, flags, g, pairs.travel[p])
+    p = start
+    for q in range(cold_end, m):
+        s = -1 - work[q]
+        while s >= pairs.hot_start[p + 1]:
+            p += 1
+        _evaluate_group(geo, law, st, hot, feats, dt, travel, skip, flags, s, pairs.travel[p])
     for p in range(start, stop):
-        # (the odometers are not changed by the evaluation: the same test as above)
+        # (the odometers are not changed by the evaluation: the same tests as above)
         if skip and pairs.gap_ref[p] > _apart_limit(pairs, p):
             continue
         low = math.inf
         touching = 0
-        for g in range(pairs.start[p], pairs.start[p + 1]):
-            low = min(low, c.gap_ref[g])
-            if c.kind[g] != KIND_NONE:
+        if skip and pairs.cold_gap[p] > _apart_limit(pairs, p):
+            low = pairs.cold_gap[p]         # not evaluated: none touching, the same bounds
+        else:
+            for g in range(pairs.start[p], pairs.start[p + 1]):
+                low = min(low, c.gap_ref[g])
+                if c.kind[g] != KIND_NONE:
+                    touching += 1
+            if pairs.hot_start[p + 1] > pairs.hot_start[p]:
+                pairs.cold_gap[p] = low
+        for s in range(pairs.hot_start[p], pairs.hot_start[p + 1]):
+            low = min(low, hot.gap_ref[s])
+            if hot.kind[s] != KIND_NONE:
                 touching += 1
         pairs.gap_ref[p] = low
         pairs.touching[p] = touching
 
 
 @njit(cache=True, parallel=True, _nrt=False)
-def evaluate_contacts(geo, law, st, c, feats, dt, travel, skip, flags, pairs, work, parallel):
+def evaluate_contacts(geo, law, st, c, hot, feats, dt, travel, skip, flags, pairs, work, parallel):
     """Contact geometry and forces of every group (Eqs. 1-4), history updated in place.
 
     travel[b, 1]: free body b's displacement bound of the step just drifted (any of its
@@ -465,16 +504,18 @@ def evaluate_contacts(geo, law, st, c, feats, dt, travel, skip, flags, pairs, wo
     used here.  skip: leave out the groups proven apart (see _apart_limit), and the pair
     blocks all of whose groups are; False evaluates every group, with the same result.
     pairs: the groups' pair blocks (model.Pairs; their odometers and summaries are
-    updated: call it once per drift); work: scratch of one entry per group.
+    updated: call it once per drift); hot: the dense copy of the groups pairs.hot_index
+    (Simulation, "hot groups"; empty with pairs.hot_start all zero: none); work: scratch
+    of one entry per group of c.
     flags[i] = FLAG_LOST for the free body i of a group whose deep contact could not be
     followed (vertex_group_contact); other entries are left as they are."""
     n = pairs.body_i.shape[0]
     if parallel:
         for k in prange((n + PAIR_CHUNK - 1) // PAIR_CHUNK):
-            _evaluate_range(geo, law, st, c, feats, dt, travel, skip, flags, pairs, work, k * PAIR_CHUNK,
+            _evaluate_range(geo, law, st, c, hot, feats, dt, travel, skip, flags, pairs, work, k * PAIR_CHUNK,
                             min(n, (k + 1) * PAIR_CHUNK))
     else:
-        _evaluate_range(geo, law, st, c, feats, dt, travel, skip, flags, pairs, work, 0, n)
+        _evaluate_range(geo, law, st, c, hot, feats, dt, travel, skip, flags, pairs, work, 0, n)
 
 
 @njit(cache=True, _nrt=False, inline='always')
@@ -636,42 +677,52 @@ def _evaluate_group(geo, law, st, c, feats, dt, travel, skip, flags, g, pair_tra
 
 
 @njit(cache=True, _nrt=False)
-def _accumulate_range(geo, st, c, pairs, start, stop):
+def _accumulate_range(geo, st, c, hot, pairs, start, stop):
     for b in range(start, stop):
-        _accumulate_body(geo, st, c, pairs, b)
+        _accumulate_body(geo, st, c, hot, pairs, b)
 
 
 @njit(cache=True, parallel=True, _nrt=False)
-def accumulate_forces(geo, st, c, pairs, parallel):
+def accumulate_forces(geo, st, c, hot, pairs, parallel):
     """Force and torque on every free body, summed over its groups in increasing order
-    (its pair blocks in increasing order, the groups of each in order), passing over
-    the blocks with no touching group."""
+    (its pair blocks in increasing order, the groups of each in order, a hot group at its
+    own index), passing over the blocks with no touching group."""
     n = geo.nfree
     if parallel:
         for k in prange(n_chunks(n)):
-            _accumulate_range(geo, st, c, pairs, k * CHUNK, min(n, (k + 1) * CHUNK))
+            _accumulate_range(geo, st, c, hot, pairs, k * CHUNK, min(n, (k + 1) * CHUNK))
     else:
-        _accumulate_range(geo, st, c, pairs, 0, n)
+        _accumulate_range(geo, st, c, hot, pairs, 0, n)
 
 
 @njit(cache=True, _nrt=False, inline='always')
-def _accumulate_body(geo, st, c, pairs, b):
+def _accumulate_body(geo, st, c, hot, pairs, b):
     fx = fy = fz = 0.0
     mx = my = mz = 0.0
     for k in range(pairs.body_start[b], pairs.body_start[b + 1]):
         p = pairs.body_pairs[k]
         if pairs.touching[p] == 0:
             continue
-        s = 1.0 if pairs.body_i[p] == b else -1.0
+        sgn = 1.0 if pairs.body_i[p] == b else -1.0
+        s = pairs.hot_start[p]
+        s_end = pairs.hot_start[p + 1]
         for g in range(pairs.start[p], pairs.start[p + 1]):
-            if c.kind[g] == KIND_NONE:
+            if s < s_end and pairs.hot_index[s] == g:
+                # a hot group: its values are in the dense copy (c holds a stand-in)
+                src = hot
+                r = s
+                s += 1
+            else:
+                src = c
+                r = g
+            if src.kind[r] == KIND_NONE:
                 continue
-            Fx = s * c.force[g, 0]
-            Fy = s * c.force[g, 1]
-            Fz = s * c.force[g, 2]
-            rx = c.point[g, 0] - st.pos[b, 0]
-            ry = c.point[g, 1] - st.pos[b, 1]
-            rz = c.point[g, 2] - st.pos[b, 2]
+            Fx = sgn * src.force[r, 0]
+            Fy = sgn * src.force[r, 1]
+            Fz = sgn * src.force[r, 2]
+            rx = src.point[r, 0] - st.pos[b, 0]
+            ry = src.point[r, 1] - st.pos[b, 1]
+            rz = src.point[r, 2] - st.pos[b, 2]
             fx += Fx
             fy += Fy
             fz += Fz
@@ -805,7 +856,7 @@ def _displacement_and_step(geo, st, ref_pos, ref_quat, dt, b):
 
 
 @njit(cache=True, _nrt=False)
-def advance(geo, law, st, c, feats, pairs, ref_pos, ref_quat, gravity, dt, skin,
+def advance(geo, law, st, c, hot, feats, pairs, ref_pos, ref_quat, gravity, dt, skin,
             n_steps, counts, flags, moved, travel, skip, work, active, parallel):
     """Run up to n_steps steps; counts[0] is the step counter.
 
@@ -826,8 +877,8 @@ def advance(geo, law, st, c, feats, pairs, ref_pos, ref_quat, gravity, dt, skin,
     limit = 0.5 * skin
     for s in range(n_steps):
         drift(geo, st, dt, parallel)
-        evaluate_contacts(geo, law, st, c, feats, dt, travel, skip, flags, pairs, work, parallel)
-        accumulate_forces(geo, st, c, pairs, parallel)
+        evaluate_contacts(geo, law, st, c, hot, feats, dt, travel, skip, flags, pairs, work, parallel)
+        accumulate_forces(geo, st, c, hot, pairs, parallel)
         kick_and_check(geo, st, gravity, dt, flags, ref_pos, ref_quat, moved, travel, parallel)
         counts[0] += 1
         for b in range(nfree):
@@ -840,9 +891,9 @@ def advance(geo, law, st, c, feats, pairs, ref_pos, ref_quat, gravity, dt, skin,
 
 
 @njit(cache=True, _nrt=False)
-def initial_forces(geo, law, st, c, feats, pairs, gravity, flags, travel, work, parallel):
+def initial_forces(geo, law, st, c, hot, feats, pairs, gravity, flags, travel, work, parallel):
     """Contacts, forces and accelerations at t = 0 (contacts start with no history; every
     group evaluated)."""
-    evaluate_contacts(geo, law, st, c, feats, 0.0, travel, False, flags, pairs, work, parallel)
-    accumulate_forces(geo, st, c, pairs, parallel)
+    evaluate_contacts(geo, law, st, c, hot, feats, 0.0, travel, False, flags, pairs, work, parallel)
+    accumulate_forces(geo, st, c, hot, pairs, parallel)
     kick(geo, st, gravity, 0.0, False, flags, parallel)

@@ -710,7 +710,7 @@ def _features_within(new_feats, n_start, n_stop, old_feats, o_start, o_stop):
 
 @njit(cache=True, _nrt=False)
 def transfer_history(old, n_old, new, law, geo, energy, old_feats, new_feats, old_block_start,
-                     old_block_travel):
+                     old_block_travel, new_hot):
     """Copy the force history of groups kept across a rebuild (same (i, j, key)), and
     their gap bounds (loop._apart_limit) where these still hold.
 
@@ -726,6 +726,11 @@ def transfer_history(old, n_old, new, law, geo, energy, old_feats, new_feats, ol
     whose new feature list is within the old one; the other groups get -inf (not
     known: evaluated at the next step).
 
+    new_hot[c] is set to 1 for the kept groups that were evaluated at the last step
+    and not found apart (touching, or within reach: gap_ref -inf with skipping on; the
+    groups that the next steps will evaluate too), 0 for the others (Simulation, "hot
+    groups": where a group is kept changes the work, never the results).
+
     Returns how many of the dropped groups were touching with an overlap beyond
     r_i + r_j: deep contacts whose features left the lists (a touching contact of
     overlap below r_i + r_j always keeps its group; a support taken out of the scene
@@ -739,8 +744,11 @@ def transfer_history(old, n_old, new, law, geo, energy, old_feats, new_feats, ol
                                   new.body_i[c], new.body_j[c], new.key[c]):
             lost += _retire(old, p, law, geo, energy)
             p += 1
+        new_hot[c] = 0
         if (p < n_old and old.body_i[p] == new.body_i[c] and old.body_j[p] == new.body_j[c]
                 and old.key[p] == new.key[c]):
+            if old.kind[p] != 0 or old.gap_ref[p] == -math.inf:
+                new_hot[c] = 1
             if old.gap_ref[p] > -math.inf:
                 while old_block_start[block + 1] <= p:
                     block += 1

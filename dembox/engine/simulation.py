@@ -118,6 +118,13 @@ class Simulation:
         self.work = np.zeros(0, np.int64)
         #: leave out the contact groups proven apart (exact: the same result either way)
         self.skip_apart = True
+        #: step the groups likely to be evaluated in a dense copy ("hot groups", below;
+        #: exact: the same result either way)
+        self.use_hot = True
+        #: the hot groups (indices into contacts_, increasing) chosen at the last rebuild
+        self.hot_index = np.zeros(0, np.int64)
+        #: their dense copy while the kernels run (empty outside _hot_groups)
+        self.hot = empty_contacts(0)
         self.dt = model.time_step.dt
         self.skin = model.skin
         self.initial_energy = None
@@ -138,7 +145,62 @@ class Simulation:
     def _pairs_of(self, c: Contacts) -> Pairs:
         """The pair blocks of the contact groups c (model.Pairs), with their summaries."""
         blocks = neighbors.pair_blocks(self.model.nbody, c.body_i, c.body_j, c.gap_ref, c.kind)
-        return Pairs(*blocks, travel=np.zeros(blocks[1].shape[0]))
+        n = blocks[1].shape[0]
+        return Pairs(*blocks, travel=np.zeros(n), hot_start=np.zeros(n + 1, np.int64),
+                     hot_index=np.zeros(0, np.int64), cold_gap=np.full(n, -np.inf))
+
+    # ------------------------------------------------------------------ hot groups
+    # Of the million groups of a 10 000-brick pile, a step evaluates the few per brick
+    # not proven apart (touching, within reach), one group in about 30: spread over
+    # the group arrays, each costs a cache line per field, 2-3 times its arithmetic
+    # (BENCHMARKS.md, session 8).  While the kernels run, the groups the last rebuild
+    # found evaluated (neighbors.transfer_history: new_hot) live in a dense copy, `hot`,
+    # and their entries in contacts_ are stand-ins (gap_ref +inf, kind 0) that the
+    # kernels pass over; the force sums still visit every group in index order
+    # (loop._accumulate_body), so the results are bit-identical with or without the
+    # copy, whichever groups it holds.  Outside the kernels, contacts_ is whole again.
+    def _hot_enter(self) -> None:
+        idx = self.hot_index
+        if idx.shape[0] == 0:
+            return
+        c = self.contacts_
+        self.hot = Contacts(**{name: getattr(c, name)[idx] for name in CONTACT_FIELDS})
+        c.gap_ref[idx] = np.inf
+        c.kind[idx] = 0
+        start = self.pairs.start
+        hot_start = np.searchsorted(idx, start).astype(np.int64)
+        # the other groups' smallest bound, for the blocks with hot groups (-inf: listed whole)
+        cold_gap = np.where(np.diff(hot_start) > 0, np.minimum.reduceat(c.gap_ref, start[:-1]), -np.inf) \
+            if start.shape[0] > 1 else np.zeros(0)
+        self.pairs = self.pairs._replace(hot_start=hot_start, hot_index=idx, cold_gap=cold_gap)
+
+    def _hot_leave(self) -> None:
+        idx = self.hot_index
+        if self.pairs.hot_index.shape[0] == 0:
+            return
+        c = self.contacts_
+        for name in CONTACT_FIELDS:
+            getattr(c, name)[idx] = getattr(self.hot, name)
+        self.hot = empty_contacts(0)
+        self.pairs = self.pairs._replace(hot_start=np.zeros(self.pairs.start.shape[0], np.int64),
+                                         hot_index=np.zeros(0, np.int64),
+                                         cold_gap=np.full(self.pairs.body_i.shape[0], -np.inf))
+
+    def _choose_hot(self, hot_flags) -> None:
+        """The hot groups from now on (flags per group of contacts_; none unless both
+        the skipping and the hot copy are on)."""
+        if self.use_hot and self.skip_apart:
+            self.hot_index = np.flatnonzero(hot_flags).astype(np.int64)
+        else:
+            self.hot_index = np.zeros(0, np.int64)
+
+    def _initial_forces(self) -> None:
+        self._hot_enter()
+        try:
+            loop.initial_forces(self.model.geometry, self.law, self.state, self.contacts_, self.hot, self.features,
+                                self.pairs, self.model.gravity, self.flags, self.travel, self.work, self.parallel)
+        finally:
+            self._hot_leave()
 
     # ------------------------------------------------------------------ scene changes
     def remove_supports(self, names) -> None:
@@ -149,8 +211,7 @@ class Simulation:
                 raise KeyError(name)
             self.active[index[name]] = 0
         self.rebuild(removing_supports=True)
-        loop.initial_forces(self.model.geometry, self.law, self.state, self.contacts_, self.features,
-                            self.pairs, self.model.gravity, self.flags, self.travel, self.work, self.parallel)
+        self._initial_forces()
 
     def set_law(self, law) -> None:
         """Contact parameters from now on (a stage's overrides); histories are kept."""
@@ -192,8 +253,10 @@ class Simulation:
         rsum_old = geo.radius[old.body_i] + geo.radius[old.body_j]
         deep_old = (old.kind != 0) & (old.overlap > rsum_old)
         features = Features(ftype=f_type, findex=f_index)
+        hot_flags = np.zeros(new.body_i.shape[0], np.int64)
         lost = neighbors.transfer_history(old, old.body_i.shape[0], new, self.law, geo, self.energy_acc,
-                                          self.features, features, self.pairs.start, self.pairs.travel)
+                                          self.features, features, self.pairs.start, self.pairs.travel, hot_flags)
+        self._choose_hot(hot_flags)
         self.contacts_ = new
         self.work = np.empty(new.body_i.shape[0], np.int64)
         self.features = features
@@ -218,8 +281,7 @@ class Simulation:
         loop.update_world_geometry(geo, st, 0, self.model.nbody)
         st.angvel_half[...] = st.angvel
         self.rebuild()
-        loop.initial_forces(geo, self.law, st, self.contacts_, self.features, self.pairs,
-                            self.model.gravity, self.flags, self.travel, self.work, self.parallel)
+        self._initial_forces()
         self._check_flags()
         self.initial_energy = self.energies()
 
@@ -252,11 +314,15 @@ class Simulation:
         loop.displacement_since_rebuild(m.geometry, self.state, self.ref_pos, self.ref_quat, self.dt,
                                         self.moved, self.travel, self.parallel)
         while remaining > 0:
-            status, done = loop.advance(m.geometry, self.law, self.state, self.contacts_, self.features,
-                                        self.pairs, self.ref_pos, self.ref_quat,
-                                        m.gravity, self.dt, self.skin, remaining, self.counts,
-                                        self.flags, self.moved, self.travel, self.skip_apart, self.work,
-                                        self.active, self.parallel)
+            self._hot_enter()
+            try:
+                status, done = loop.advance(m.geometry, self.law, self.state, self.contacts_, self.hot,
+                                            self.features, self.pairs, self.ref_pos, self.ref_quat,
+                                            m.gravity, self.dt, self.skin, remaining, self.counts,
+                                            self.flags, self.moved, self.travel, self.skip_apart, self.work,
+                                            self.active, self.parallel)
+            finally:
+                self._hot_leave()
             remaining -= done
             if status in (loop.STATUS_NONFINITE, loop.STATUS_LOST_CONTACT):
                 self._check_flags()
@@ -508,6 +574,8 @@ class Simulation:
             findex = body_to_shape_features(self.model.geometry, self.contacts_, ftype, findex)
         self.features = Features(ftype=ftype, findex=findex)
         self.pairs = self._pairs_of(self.contacts_)
+        self.hot = empty_contacts(0)
+        self._choose_hot(self.contacts_.kind != 0)      # (no gap bounds yet: the touching ones)
         self.ref_pos[...] = ckpt["ref_pos"]
         self.ref_quat[...] = ckpt["ref_quat"]
         self.travel[...] = ckpt["travel"] if "travel" in ckpt else 0.0
