@@ -22,6 +22,10 @@ each three ways:
 * `compacted`: copies of just these groups' contact fields and candidate lists,
   dense and in the same order (the bodies' arrays unchanged).
 
+Timed one class at a time, the groups lie farther apart than in a step (which
+evaluates all classes together, a few groups apart in the same blocks): the
+`in place` figures overstate what a step pays per group (BENCHMARKS.md, session 8).
+
 The kernels are compiled here (not cached, about two minutes); the results of
 `full` are timings only (the history is written over repeatedly).  Nothing is
 written to the run file.  Medians of `--repeat` calls.
