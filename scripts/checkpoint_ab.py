@@ -115,7 +115,9 @@ def rebuild_profile(sim):
     timed("history transfer", lambda: neighbors.transfer_history(old, old.body_i.shape[0], new, sim.law, geo, energy,
                                                                   sim.features, feats, sim.pairs.start,
                                                                   sim.pairs.travel,
-                                                                  np.zeros(new.body_i.shape[0], np.int64)))
+                                                                  np.zeros(new.body_i.shape[0], np.int64),
+                                                                  np.zeros(old.body_i.shape[0], np.int8),
+                                                                  sim.parallel))
     timed("pair blocks", lambda: sim._pairs_of(new))
     print(f"  {pi.shape[0]} body pairs, {g[0].shape[0]} groups, {g[8].shape[0]} candidate features")
 

@@ -58,3 +58,32 @@ def test_one_and_two_threads_give_identical_results():
         x, y, z = np.asarray(a[key]), np.asarray(b[key]), np.asarray(c[key])
         assert x.tobytes() == y.tobytes(), key   # thread count
         assert x.tobytes() == z.tobytes(), key   # run to run
+
+
+def test_the_history_transfer_gives_the_same_bits_in_any_chunks():
+    """The rebuilds' history transfer runs in chunks of new groups, each merging the old
+    groups of its bodies, and books the energy of the dropped groups in one pass in
+    order: chunks of 8 groups (cut inside bodies' groups, hundreds of chunks on 2
+    threads), of 37 (serial) and one chunk give the same state, history and energy bits."""
+    doc = heap_of_bricks()
+    out = []
+    for chunk, threads in ((1 << 30, 1), (8, min(2, numba.config.NUMBA_NUM_THREADS)), (37, 1)):
+        old = numba.get_num_threads()
+        numba.set_num_threads(threads)
+        try:
+            sim = Simulation(build_model(scenario(doc)))
+            sim.transfer_chunk = chunk
+            sim.initialise()
+            sim.advance(1500)
+        finally:
+            numba.set_num_threads(old)
+        state = sim.checkpoint()
+        state["energies"] = np.array(list(sim.energies().values()))
+        out.append((state, sim.rebuilds, sim.contacts_.body_i.size))
+    (a, rebuilds, groups), (b, _, _), (c, _, _) = out
+    assert rebuilds > 3 and groups > 20 * 8               # several rebuilds, many chunks
+    assert a["energy_acc"].any()                          # groups were dropped and booked
+    for key in a:
+        x, y, z = np.asarray(a[key]), np.asarray(b[key]), np.asarray(c[key])
+        assert x.tobytes() == y.tobytes(), key
+        assert x.tobytes() == z.tobytes(), key

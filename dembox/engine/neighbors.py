@@ -708,11 +708,109 @@ def _features_within(new_feats, n_start, n_stop, old_feats, o_start, o_stop):
     return True
 
 
+#: new groups per chunk of the history transfer (a chunk starts at a body's first group)
+TRANSFER_CHUNK = 32768
+
+
+@njit(cache=True, _nrt=False, inline='always')
+def _first_of_body(body, start, stop, b):
+    """The first index in start:stop whose body is >= b (body sorted)."""
+    lo, hi = start, stop
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if body[mid] < b:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
 @njit(cache=True, _nrt=False)
+def _transfer_chunk(k, n_chunks, chunk, nbody, old, n_old, new, old_feats, new_feats, old_block_start,
+                    old_block_travel, new_hot, retired):
+    """Chunk k of transfer_history: the new groups of bodies [b0, b1) (b0 the body of
+    the chunk's first nominal group, its groups from the body's first on) and the old
+    groups of the same bodies."""
+    n_new = new.body_i.shape[0]
+    c0 = 0
+    b0 = 0
+    if k > 0:
+        b0 = new.body_i[min(k * chunk, n_new - 1)]
+        c0 = _first_of_body(new.body_i, 0, n_new, b0)
+    b1 = nbody
+    c1 = n_new
+    if k + 1 < n_chunks:
+        b1 = new.body_i[min((k + 1) * chunk, n_new - 1)]
+        c1 = _first_of_body(new.body_i, 0, n_new, b1)
+    if b1 <= b0:
+        return                          # (one body's groups span the chunk: the chunk of b0 has them)
+    p = _first_of_body(old.body_i, 0, n_old, b0)
+    p_end = _first_of_body(old.body_i, p, n_old, b1)
+    # the old block of p
+    lo, hi = 0, max(0, old_block_start.shape[0] - 2)
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        if old_block_start[mid] <= p:
+            lo = mid
+        else:
+            hi = mid - 1
+    block = lo
+    for c in range(c0, c1):
+        while p < p_end and _less(old.body_i[p], old.body_j[p], old.key[p],
+                                  new.body_i[c], new.body_j[c], new.key[c]):
+            retired[p] = 1
+            p += 1
+        new_hot[c] = 0
+        new.gap_ref[c] = -math.inf
+        if (p < p_end and old.body_i[p] == new.body_i[c] and old.body_j[p] == new.body_j[c]
+                and old.key[p] == new.key[c]):
+            retired[p] = 0
+            if old.kind[p] != 0 or old.gap_ref[p] == -math.inf:
+                new_hot[c] = 1
+            if old.gap_ref[p] > -math.inf:
+                while old_block_start[block + 1] <= p:
+                    block += 1
+                margin = old.gap_ref[p] - odometer_limit(old_block_travel[block])
+                if margin > 0.0 and (new.side[c] == SIDE_EDGE_EDGE or _features_within(
+                        new_feats, new.feat_start[c], new.feat_stop[c],
+                        old_feats, old.feat_start[p], old.feat_stop[p])):
+                    new.gap_ref[c] = margin
+            new.kind[c] = old.kind[p]
+            new.fn[c] = old.fn[p]
+            new.overlap[c] = old.overlap[p]
+            new.diss_normal[c] = old.diss_normal[p]
+            new.diss_friction[c] = old.diss_friction[p]
+            new.added_handover[c] = old.added_handover[p]
+            for d in range(3):
+                new.ft[c, d] = old.ft[p, d]
+                new.point[c, d] = old.point[p, d]
+                new.normal[c, d] = old.normal[p, d]
+                new.force[c, d] = old.force[p, d]
+            p += 1
+        else:
+            new.kind[c] = 0
+            new.fn[c] = 0.0
+            new.overlap[c] = 0.0
+            new.diss_normal[c] = 0.0
+            new.diss_friction[c] = 0.0
+            new.added_handover[c] = 0.0
+            for d in range(3):
+                new.ft[c, d] = 0.0
+                new.point[c, d] = 0.0
+                new.normal[c, d] = 0.0
+                new.force[c, d] = 0.0
+    while p < p_end:
+        retired[p] = 1
+        p += 1
+
+
+@njit(cache=True, parallel=True, _nrt=False)
 def transfer_history(old, n_old, new, law, geo, energy, old_feats, new_feats, old_block_start,
-                     old_block_travel, new_hot):
+                     old_block_travel, new_hot, retired, parallel, chunk=TRANSFER_CHUNK):
     """Copy the force history of groups kept across a rebuild (same (i, j, key)), and
-    their gap bounds (loop._apart_limit) where these still hold.
+    their gap bounds (loop._apart_limit) where these still hold; every history field of
+    the other new groups is set to no history (new may come from np.empty but for its
+    identity fields: body_i, body_j, key, side, vertex, other, feat_start, feat_stop).
 
     Both lists are sorted by (i, j, key).  The cumulative dissipation and added
     energy of the groups that disappear move to the global accumulators (loop.E_*;
@@ -731,47 +829,29 @@ def transfer_history(old, n_old, new, law, geo, energy, old_feats, new_feats, ol
     groups that the next steps will evaluate too), 0 for the others (Simulation, "hot
     groups": where a group is kept changes the work, never the results).
 
+    In parallel, over chunks of about `chunk` new groups that start at a body's first
+    group (each merges with the old groups of the same bodies); the groups dropped are marked
+    in retired (scratch, one entry per old group) and then booked one by one in order
+    (the same sums, bit for bit, as a serial merge, whatever the threads).
+
     Returns how many of the dropped groups were touching with an overlap beyond
     r_i + r_j: deep contacts whose features left the lists (a touching contact of
     overlap below r_i + r_j always keeps its group; a support taken out of the scene
     drops its contacts too)."""
-    lost = 0
-    p = 0
-    block = 0
     n_new = new.body_i.shape[0]
-    for c in range(n_new):
-        while p < n_old and _less(old.body_i[p], old.body_j[p], old.key[p],
-                                  new.body_i[c], new.body_j[c], new.key[c]):
+    n_chunks = max(1, (n_new + chunk - 1) // chunk)
+    if parallel:
+        for k in prange(n_chunks):
+            _transfer_chunk(k, n_chunks, chunk, geo.radius.shape[0], old, n_old, new, old_feats, new_feats,
+                            old_block_start, old_block_travel, new_hot, retired)
+    else:
+        for k in range(n_chunks):
+            _transfer_chunk(k, n_chunks, chunk, geo.radius.shape[0], old, n_old, new, old_feats, new_feats,
+                            old_block_start, old_block_travel, new_hot, retired)
+    lost = 0
+    for p in range(n_old):
+        if retired[p] != 0:
             lost += _retire(old, p, law, geo, energy)
-            p += 1
-        new_hot[c] = 0
-        if (p < n_old and old.body_i[p] == new.body_i[c] and old.body_j[p] == new.body_j[c]
-                and old.key[p] == new.key[c]):
-            if old.kind[p] != 0 or old.gap_ref[p] == -math.inf:
-                new_hot[c] = 1
-            if old.gap_ref[p] > -math.inf:
-                while old_block_start[block + 1] <= p:
-                    block += 1
-                margin = old.gap_ref[p] - odometer_limit(old_block_travel[block])
-                if margin > 0.0 and (new.side[c] == SIDE_EDGE_EDGE or _features_within(
-                        new_feats, new.feat_start[c], new.feat_stop[c],
-                        old_feats, old.feat_start[p], old.feat_stop[p])):
-                    new.gap_ref[c] = margin
-            new.kind[c] = old.kind[p]
-            new.fn[c] = old.fn[p]
-            new.overlap[c] = old.overlap[p]
-            new.diss_normal[c] = old.diss_normal[p]
-            new.diss_friction[c] = old.diss_friction[p]
-            new.added_handover[c] = old.added_handover[p]
-            for k in range(3):
-                new.ft[c, k] = old.ft[p, k]
-                new.point[c, k] = old.point[p, k]
-                new.normal[c, k] = old.normal[p, k]
-                new.force[c, k] = old.force[p, k]
-            p += 1
-    while p < n_old:
-        lost += _retire(old, p, law, geo, energy)
-        p += 1
     return lost
 
 

@@ -141,6 +141,8 @@ class Simulation:
         self.parallel = model.nfree >= PARALLEL_MIN_BODIES
         self.law = model.law
         self.group_workspace = neighbors.GroupWorkspace()
+        #: new groups per chunk of the history transfer (a work size, not a result)
+        self.transfer_chunk = neighbors.TRANSFER_CHUNK
 
     def _pairs_of(self, c: Contacts) -> Pairs:
         """The pair blocks of the contact groups c (model.Pairs), with their summaries."""
@@ -244,7 +246,10 @@ class Simulation:
         (g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type,
          f_index) = neighbors.build_groups(geo, st.pos, st.rot, st.world_vertices, self.skin,
                                            pair_i, pair_j, self.group_workspace)
-        new = empty_contacts(g_i.shape[0])
+        # (the history fields are all written by transfer_history)
+        new = Contacts(**{name: np.empty((g_i.shape[0], 3) if name in _VEC_FIELDS else g_i.shape[0],
+                                         np.int64 if name in _INT_FIELDS else np.float64)
+                          for name in CONTACT_FIELDS})
         for name, arr in (("body_i", g_i), ("body_j", g_j), ("key", g_key), ("side", g_side),
                           ("vertex", g_vertex), ("other", g_other), ("feat_start", g_fs),
                           ("feat_stop", g_fe)):
@@ -253,9 +258,11 @@ class Simulation:
         rsum_old = geo.radius[old.body_i] + geo.radius[old.body_j]
         deep_old = (old.kind != 0) & (old.overlap > rsum_old)
         features = Features(ftype=f_type, findex=f_index)
-        hot_flags = np.zeros(new.body_i.shape[0], np.int64)
+        hot_flags = np.empty(new.body_i.shape[0], np.int64)
         lost = neighbors.transfer_history(old, old.body_i.shape[0], new, self.law, geo, self.energy_acc,
-                                          self.features, features, self.pairs.start, self.pairs.travel, hot_flags)
+                                          self.features, features, self.pairs.start, self.pairs.travel, hot_flags,
+                                          np.zeros(old.body_i.shape[0], np.int8), self.parallel,
+                                          self.transfer_chunk)
         self._choose_hot(hot_flags)
         self.contacts_ = new
         self.work = np.empty(new.body_i.shape[0], np.int64)
