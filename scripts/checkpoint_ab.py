@@ -84,7 +84,7 @@ def run_variants(sim, ck, variants, steps, rounds):
 
 def rebuild_profile(sim):
     from dembox.engine import neighbors
-    from dembox.engine.simulation import empty_contacts
+    from dembox.engine.simulation import uninitialised_contacts
     from dembox.model import Features
 
     geo, st = sim.model.geometry, sim.state
@@ -106,7 +106,7 @@ def rebuild_profile(sim):
                                                                sim.skin, sim.active, st.rot))
     g = timed("contact groups", lambda: neighbors.build_groups(geo, st.pos, st.rot, st.world_vertices, sim.skin,
                                                                 pi, pj, sim.group_workspace))
-    new = timed("new contact arrays", lambda: empty_contacts(g[0].shape[0]))
+    new = timed("new contact arrays", lambda: uninitialised_contacts(g[0].shape[0]))
     for name, arr in zip(("body_i", "body_j", "key", "side", "vertex", "other", "feat_start", "feat_stop"), g[:8]):
         getattr(new, name)[:] = arr
     feats = Features(ftype=g[8], findex=g[9])

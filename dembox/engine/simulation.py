@@ -64,6 +64,14 @@ def initial_energy_from_array(values) -> dict | None:
     return None
 
 
+def uninitialised_contacts(n: int) -> Contacts:
+    """n contact groups, every field uninitialised (np.empty): for a rebuild, which
+    writes the identity fields and neighbors.transfer_history all the others."""
+    return Contacts(**{name: np.empty((n, 3) if name in _VEC_FIELDS else n,
+                                      np.int64 if name in _INT_FIELDS else np.float64)
+                       for name in CONTACT_FIELDS})
+
+
 class EngineError(RuntimeError):
     """The run cannot go on (non-finite values, energy growth)."""
 
@@ -246,10 +254,7 @@ class Simulation:
         (g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type,
          f_index) = neighbors.build_groups(geo, st.pos, st.rot, st.world_vertices, self.skin,
                                            pair_i, pair_j, self.group_workspace)
-        # (the history fields are all written by transfer_history)
-        new = Contacts(**{name: np.empty((g_i.shape[0], 3) if name in _VEC_FIELDS else g_i.shape[0],
-                                         np.int64 if name in _INT_FIELDS else np.float64)
-                          for name in CONTACT_FIELDS})
+        new = uninitialised_contacts(g_i.shape[0])
         for name, arr in (("body_i", g_i), ("body_j", g_j), ("key", g_key), ("side", g_side),
                           ("vertex", g_vertex), ("other", g_other), ("feat_start", g_fs),
                           ("feat_stop", g_fe)):
