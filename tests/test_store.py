@@ -529,6 +529,14 @@ def _check_after_kill(p):
     """Everything a killed run must still offer; returns (checkpoint step, rows in file)."""
     with read_run(p) as r:
         assert r.status == "running" and r.title == "kill test"
+        if not r.has_checkpoint:
+            # killed between create() and the first commit: the reader says so, and resuming refuses
+            assert r.checkpoint_attrs == {}
+            with pytest.raises(StoreError, match="no checkpoint"):
+                r.load_checkpoint()
+            with pytest.raises(StoreError, match="no checkpoint"):
+                RunStore.open_resume(p, scenario_hash=HASH)
+            raise StoreError(f"{p}: no checkpoint")
         ca = r.checkpoint_attrs
         step = ca["step"]
         ns = r.rows("snapshots")
