@@ -278,7 +278,13 @@ class _Interrupt:
 
 
 class Progress:
-    """One line on stderr: simulated time, wall time, steps/s, ETA (refreshed twice a second)."""
+    """One line on stderr: simulated time, wall time, steps/s, ETA (refreshed twice a second).
+
+    While an ``until = "rest"`` stage runs, its end cannot be foreseen: ``rest`` holds
+    (kinetic energy at the last snapshot, the rest threshold) and the line shows them
+    in place of an ETA to the stage's max_duration."""
+
+    interval = 0.5     # s of wall time between two redraws
 
     def __init__(self, quiet: bool, total_steps: int, dt: float, first_step: int, stream=None):
         self.quiet = quiet
@@ -289,19 +295,26 @@ class Progress:
         self.start_wall = _time.perf_counter()
         self.start_step = first_step
         self.last = self.start_wall
+        self.rest: tuple[float, float] | None = None
 
     def update(self, step: int, force: bool = False) -> None:
         if self.quiet:
             return
         now = _time.perf_counter()
-        if not force and now - self.last < 0.5:
+        if not force and now - self.last < self.interval:
             return
         self.last = now
         wall = now - self.start_wall
         rate = (step - self.start_step) / wall if wall > 0 else 0.0
-        eta = f"{(self.total - step) / rate:7.1f} s" if rate > 0 else "      ?  "
-        self.stream.write(f"\r {self.label} t = {step * self.dt:.4f} / {self.total * self.dt:.4f} s   wall {wall:7.1f} s   "
-                          f"{rate:9.0f} steps/s   ETA {eta} ")
+        if self.rest is not None:
+            ke, rest_ke = self.rest
+            tail = f"kinetic {ke:9.3g} J, rest below {rest_ke:.3g} J"
+            span = f"max {self.total * self.dt:.4f} s"
+        else:
+            tail = "ETA " + (f"{(self.total - step) / rate:7.1f} s" if rate > 0 else "      ?  ")
+            span = f"/ {self.total * self.dt:.4f} s"
+        self.stream.write(f"\r {self.label} t = {step * self.dt:.4f} {span}   wall {wall:7.1f} s   "
+                          f"{rate:9.0f} steps/s   {tail} ")
         self.stream.flush()
 
     def close(self) -> None:
@@ -398,7 +411,7 @@ def run_scenario(scenario, output: Path | str | None = None, *, resume: bool = F
                 rows.record_reference(sim, sim.step, sim.step + 1, runner.index)
         rows.stages.extend(runner.stage_row(r) for r in runner.records)
         store.commit(rows.take(specs), checkpoint(), ckpt_units, status="running")
-    progress = Progress(quiet, runner.planned_total(), sched.dt, sim.step)
+    progress = Progress(quiet, runner.planned_total(), sched.dt, sim.step, stream=stream)
     # about 1e6 body-steps (a second or less) between two looks at the interruption flag
     slice_steps = max(64, min(20_000, 1_000_000 // max(1, model.nfree)))
     runner.progress_shown = not quiet
@@ -430,6 +443,7 @@ def run_scenario(scenario, output: Path | str | None = None, *, resume: bool = F
                 if reason is not None:
                     attrs = _end_stage(scenario, model, sim, runner, reason, rows, checkpoint)
                     progress.total = runner.planned_total()
+                progress.rest = runner.rest_progress()
                 progress.update(sim.step)
                 stopping = interrupt.requested is not None or (
                     stop_after_steps is not None and sim.step >= stop_after_steps)

@@ -134,6 +134,7 @@ class StageRunner:
         self.index = 0
         self.start_step = 0
         self.rest_since = -1
+        self.last_kinetic: float | None = None   # J, at the current stage's last rest check
         self.records: list[dict] = []      # one per finished stage (the stage log)
         self.warnings: list[str] = []
         self.progress_shown = False        # set by the run loop while a progress line is on screen
@@ -238,6 +239,7 @@ class StageRunner:
             # the energy guard measures growth from here (potential and elastic energy changed)
             self.sim.initial_energy = self.sim.energies()
         self.index, self.start_step, self.rest_since = k, self.sim.step, -1
+        self.last_kinetic = None
         return changed
 
     def check_end(self) -> str | None:
@@ -250,6 +252,7 @@ class StageRunner:
         at_snapshot = step % self.snapshot_steps == 0
         if at_snapshot or done >= p.steps:
             ke = kinetic_energy(self.sim)
+            self.last_kinetic = ke
             if ke < p.rest_ke:
                 if self.rest_since < 0:
                     self.rest_since = step
@@ -260,6 +263,16 @@ class StageRunner:
         if done >= p.steps:
             return "max_duration"
         return None
+
+    def rest_progress(self) -> tuple[float, float] | None:
+        """(kinetic energy at the stage's last snapshot, its rest threshold), both J, while
+        an until-rest stage runs and has been checked; None otherwise."""
+        if self.finished:
+            return None
+        p = self.current
+        if not p.rest or self.last_kinetic is None:
+            return None
+        return self.last_kinetic, p.rest_ke
 
     def end(self, reason: str, measures: dict | None = None) -> dict:
         """Close the current stage (the next one is started with begin())."""

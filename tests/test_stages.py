@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from conftest import BRICK, add_pair, base_scenario, floor, scenario
-from dembox.run import run_scenario
+from dembox.run import Progress, run_scenario
 from dembox.scenario import ScenarioError
 from dembox.store import read_run
 
@@ -87,6 +87,36 @@ def test_until_rest_capped_by_max_duration_is_reported(tmp_path):
     assert list(stages["reason"]) == [2]
     assert "max_duration" in err.getvalue() and "'fall'" in err.getvalue()
     assert "without coming to rest" in attrs["stage_warnings"]
+
+
+def test_progress_shows_the_kinetic_energy_against_the_rest_threshold(tmp_path, monkeypatch):
+    """A duration stage shows an ETA; an until-rest stage, whose end cannot be foreseen, the
+    kinetic energy of its last snapshot against the threshold instead (here the free fall's
+    m (g t)^2 / 2, which the stage log records too)."""
+    doc = staged_doc([{"name": "hold", "duration": 0.004},
+                      {"name": "fall", "until": "rest", "max_duration": 0.02, "rest_kinetic_energy": 1e-7}])
+    doc["bodies"][0]["position"] = [0.0, 0.5, 0.0]
+    err = io.StringIO()
+    monkeypatch.setattr(Progress, "interval", 0.0)                    # a line at every snapshot
+    res = run_scenario(scenario(doc), tmp_path / "run.h5", quiet=False, stream=err)
+    assert res.status == "complete"
+    _, stages, _, _ = final(tmp_path / "run.h5")
+    lines = [ln for ln in err.getvalue().replace("\r", "\n").splitlines() if ln.startswith(" [")]
+    assert any(ln.startswith(" [hold]") and "ETA" in ln for ln in lines)
+    fall = [ln for ln in lines if ln.startswith(" [fall]") and "kinetic" in ln]
+    assert fall and not any("ETA" in ln for ln in fall)
+    assert "rest below 1e-07 J" in fall[-1]
+    with read_run(tmp_path / "run.h5") as r:
+        energy = r.series("energy")
+    for ln in fall:
+        t = float(ln.split("t =")[1].split()[0])
+        ke = float(ln.split("kinetic")[1].split("J")[0])
+        row = int(np.argmin(np.abs(energy["time"] - t)))
+        assert abs(energy["time"][row] - t) <= 5e-5                      # t printed to 0.1 ms
+        # the snapshot's kinetic energy, printed to 3 digits
+        kinetic = energy["kinetic_translational"][row] + energy["kinetic_rotational"][row]
+        assert ke == pytest.approx(kinetic, rel=5e-3)
+        assert 0.0 < ke < stages["kinetic_energy"][1]                    # falling faster and faster
 
 
 def test_override_valid_in_its_stage_only(tmp_path):
