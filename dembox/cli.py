@@ -184,6 +184,7 @@ def info(runfile, rebound, as_json):
         out["total_steps"] = int(total) if total is not None else None
         out["dt"] = float(dt) if dt is not None else None
         out["snapshots"] = run.rows("snapshots") if "snapshots" in run.series_groups else 0
+        out["wall_time_s"] = float(run.attrs["wall_time"]) if "wall_time" in run.attrs else None
         if "failure" in run.attrs:
             out["failure"] = run.attrs["failure"]
         if "bodies_left_domain" in run.attrs:
@@ -230,6 +231,10 @@ def info(runfile, rebound, as_json):
         click.echo(f"  checkpoint:  step {out['checkpoint_step']} of {out['total_steps']} "
                    f"(t = {out['checkpoint_time']:.6g} s, {pct:.1f} %), dt = {out['dt']:.4g} s")
     click.echo(f"  snapshots:   {out['snapshots']}")
+    if out["wall_time_s"] is not None:
+        w = out["wall_time_s"]
+        click.echo(f"  wall time:   {w:.1f} s ({int(w // 3600)} h {int(w % 3600 // 60):02d} min) of computation "
+                   f"up to the checkpoint, all sessions")
     if "initial_overlaps" in out:
         o = out["initial_overlaps"]
         click.echo(f"  overlaps:    {o['count']} contact point(s) overlapping at the start, the largest by "

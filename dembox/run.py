@@ -19,7 +19,7 @@ from .engine.simulation import EngineError, Simulation
 from .model import CONTACT_FIELDS, STATE_FIELDS, Model, build_model
 from .stages import CHECKPOINT_UNITS as STAGE_CHECKPOINT_UNITS
 from .stages import StageRunner, load_packing, packing_key, plan_stages, save_packing, stage_series_specs
-from .store import RunStore, SeriesSpec, StoreError
+from .store import RunStore, SeriesSpec, StoreError, read_run
 
 ENERGY_TERMS = {
     "kinetic_translational": "translational kinetic energy, sum of m v^2 / 2",
@@ -346,6 +346,7 @@ def run_scenario(scenario, output: Path | str | None = None, *, resume: bool = F
     """
     from .engine.simulation import Simulation
     from .model import TimeStepError
+    session_start = _time.perf_counter()
     path = Path(output if output is not None else scenario.output.file)
     if model is None:
         model = build_model(scenario, allow_unstable_dt=allow_unstable_dt)
@@ -365,12 +366,21 @@ def run_scenario(scenario, output: Path | str | None = None, *, resume: bool = F
         ck.update(runner.checkpoint_entries())
         return ck
 
+    def wall_time() -> dict:
+        """Run-file attribute: the wall time (s) of the computation up to the checkpoint being
+        committed, summed over the sessions (dembox run, --resume) that made the file."""
+        return {"wall_time": wall_before + (_time.perf_counter() - session_start)}
+
     if resume:
         try:
             store = RunStore.open_resume(path, scenario_hash=scenario.canonical_hash)
         except StoreError as exc:
             raise RunError(str(exc)) from exc
         store.truncate_to_checkpoint()
+        with read_run(path) as before:
+            # the computation the file holds so far (what a killed session did after its
+            # last checkpoint was lost, and is not counted)
+            wall_before = float(before.attrs.get("wall_time", 0.0))
         specs = {g: v for g, v in specs.items() if g in store.series_specs}   # files made before stages
         ck = store.load_checkpoint()
         sim.restore(ck)
@@ -379,6 +389,7 @@ def run_scenario(scenario, output: Path | str | None = None, *, resume: bool = F
         if "stage_index" in ck:
             runner.restore(ck)
     else:
+        wall_before = 0.0
         if path.exists() and not overwrite:
             raise RunError(f"{path}: the output file exists; pass --overwrite to replace it or --resume to continue it")
         reused = _reuse_packing(scenario, model, sim, runner) if reuse_packings else None
@@ -410,7 +421,7 @@ def run_scenario(scenario, output: Path | str | None = None, *, resume: bool = F
             if runner.begin(runner.index):
                 rows.record_reference(sim, sim.step, sim.step + 1, runner.index)
         rows.stages.extend(runner.stage_row(r) for r in runner.records)
-        store.commit(rows.take(specs), checkpoint(), ckpt_units, status="running")
+        store.commit(rows.take(specs), checkpoint(), ckpt_units, status="running", attrs=wall_time())
     progress = Progress(quiet, runner.planned_total(), sched.dt, sim.step, stream=stream)
     # about 1e6 body-steps (a second or less) between two looks at the interruption flag
     slice_steps = max(64, min(20_000, 1_000_000 // max(1, model.nfree)))
@@ -452,6 +463,7 @@ def run_scenario(scenario, output: Path | str | None = None, *, resume: bool = F
                     if pending_attrs:
                         attrs = dict(pending_attrs, **(attrs or {}))
                         pending_attrs = {}
+                    attrs = dict(attrs or {}, **wall_time())
                     store.commit(rows.take(specs), checkpoint(), ckpt_units,
                                  status="complete" if done else ("interrupted" if stopping else "running"),
                                  attrs=attrs)
@@ -474,7 +486,7 @@ def run_scenario(scenario, output: Path | str | None = None, *, resume: bool = F
                       f"and flew freely from then on (run-file attributes bodies_left_domain, "
                       f"bodies_left_domain_names; docs/physics.md)")
     if status == "complete":
-        store.finish("complete", attrs={"wall_time_last_session": _time.perf_counter() - wall0})
+        store.finish("complete", attrs={"wall_time_last_session": _time.perf_counter() - wall0, **wall_time()})
     return RunResult(path=path, status=status, steps=sim.step, time=sim.time,
                      wall=_time.perf_counter() - wall0, message=message)
 

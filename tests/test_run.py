@@ -61,12 +61,21 @@ def test_interrupted_then_resumed_run_is_bit_identical(tmp_path):
     assert part.status == "interrupted"
     _, status = everything(tmp_path / "part.h5")
     assert status == "interrupted"
+    with read_run(tmp_path / "part.h5") as run:
+        wall_part = float(run.attrs["wall_time"])
+    assert 0.0 < wall_part
+    t0 = time.perf_counter()
     resumed = run_scenario(sc, tmp_path / "part.h5", quiet=True, resume=True)
+    session = time.perf_counter() - t0
     assert resumed.status == "complete"
     a, sa = everything(tmp_path / "whole.h5")
     b, sb = everything(tmp_path / "part.h5")
     assert sa == sb == "complete"
     assert_identical(a, b)
+    # the file's wall time adds the sessions up: the first one's, then this one's
+    with read_run(tmp_path / "part.h5") as run:
+        wall_total = float(run.attrs["wall_time"])
+    assert wall_part + resumed.wall <= wall_total <= wall_part + session
 
 
 def test_kill_9_leaves_a_resumable_file_with_the_same_result(tmp_path):
@@ -278,6 +287,7 @@ def test_info_reads_a_finished_run(tmp_path):
     r = CliRunner().invoke(main, ["info", str(out), "--rebound"])
     assert r.exit_code == 0, r.output
     assert "complete" in r.output and "(v_out / v_in)^2" in r.output
+    assert "wall time:" in r.output and "all sessions" in r.output
 
 
 def test_unstable_dt_is_stopped_by_the_guard_and_the_checkpoint_survives(tmp_path):
