@@ -42,9 +42,8 @@ def _cell_key(cx, cy, cz):
 
 
 @njit(cache=True, _nrt=False, inline='always')
-def _lower_bound(sorted_keys, key):
-    lo = 0
-    hi = sorted_keys.shape[0]
+def _lower_bound(sorted_keys, key, lo, hi):
+    """The first index in lo:hi whose key is >= key (sorted_keys sorted in lo:hi)."""
     while lo < hi:
         mid = (lo + hi) // 2
         if sorted_keys[mid] < key:
@@ -174,7 +173,7 @@ def _free_pairs_of(i, geo, pos, rot, box_c, box_h, use_boxes, reach, skin, cells
                 else:              # the column wraps around the key space
                     key = _cell_key(cells[i, 0] + dx, cells[i, 1] + dy, cells[i, 2] + dz)
                     last = key
-                k = _lower_bound(sorted_keys, key)
+                k = _lower_bound(sorted_keys, key, 0, sorted_keys.shape[0])
                 while k < nfree and sorted_keys[k] <= last:
                     j = order[k]
                     k += 1
@@ -712,19 +711,6 @@ def _features_within(new_feats, n_start, n_stop, old_feats, o_start, o_stop):
 TRANSFER_CHUNK = 32768
 
 
-@njit(cache=True, _nrt=False, inline='always')
-def _first_of_body(body, start, stop, b):
-    """The first index in start:stop whose body is >= b (body sorted)."""
-    lo, hi = start, stop
-    while lo < hi:
-        mid = (lo + hi) // 2
-        if body[mid] < b:
-            lo = mid + 1
-        else:
-            hi = mid
-    return lo
-
-
 @njit(cache=True, _nrt=False)
 def _transfer_chunk(k, n_chunks, chunk, nbody, old, n_old, new, old_feats, new_feats, old_block_start,
                     old_block_travel, new_hot, retired):
@@ -736,16 +722,16 @@ def _transfer_chunk(k, n_chunks, chunk, nbody, old, n_old, new, old_feats, new_f
     b0 = 0
     if k > 0:
         b0 = new.body_i[min(k * chunk, n_new - 1)]
-        c0 = _first_of_body(new.body_i, 0, n_new, b0)
+        c0 = _lower_bound(new.body_i, b0, 0, n_new)
     b1 = nbody
     c1 = n_new
     if k + 1 < n_chunks:
         b1 = new.body_i[min((k + 1) * chunk, n_new - 1)]
-        c1 = _first_of_body(new.body_i, 0, n_new, b1)
+        c1 = _lower_bound(new.body_i, b1, 0, n_new)
     if b1 <= b0:
         return                          # (one body's groups span the chunk: the chunk of b0 has them)
-    p = _first_of_body(old.body_i, 0, n_old, b0)
-    p_end = _first_of_body(old.body_i, p, n_old, b1)
+    p = _lower_bound(old.body_i, b0, 0, n_old)
+    p_end = _lower_bound(old.body_i, b1, p, n_old)
     # the old block of p
     lo, hi = 0, max(0, old_block_start.shape[0] - 2)
     while lo < hi:
