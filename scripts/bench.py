@@ -14,7 +14,12 @@ detection that is not done every step), rebuilds per 1000 steps, the peak
 resident memory of the process, and, from a few hundred steps replayed kernel
 by kernel, the microseconds per body-step of the motion (drift, kick,
 displacement check), of the contacts (narrow phase and contact laws, one fused
-kernel) and of the force sums.
+kernel) and of the force sums, the lists rebuilt (untimed) where the engine's loop
+would rebuild them.  From the same replay, per body and step: the pair blocks (every
+one has its odometer updated), those not proven apart whole, the groups listed for
+evaluation (and of them in the dense hot copy); and how many half skins per 1000
+steps the fastest body and the mean body use up: the first is the rate of the global
+rebuild trigger, the second that of a per-body list refresh.
 """
 from __future__ import annotations
 
@@ -93,8 +98,8 @@ def slope_scenario(n: int, seed: int = 1, dt: float | str = "auto", skin: float 
 
 
 def step_phases(sim, n_steps: int) -> dict:
-    """Seconds per body-step of each phase of a step (no rebuild in between: the
-    lists of the current state), from the kernels of loop.advance called one by one:
+    """Seconds per body-step of each phase of a step, from the kernels of loop.advance
+    called one by one, with the lists rebuilt (untimed) where the loop would:
     motion (drift, kick, displacement check) and contacts (narrow phase: the
     closest candidate feature of every group, and the contact laws; fused in one
     kernel), force sums."""
@@ -103,6 +108,8 @@ def step_phases(sim, n_steps: int) -> dict:
     geo, st, c, f, law = sim.model.geometry, sim.state, sim.contacts_, sim.features, sim.law
     par = sim.parallel
     t = {"motion": 0.0, "contacts": 0.0, "sums": 0.0}
+    tally = {}
+    pace = {"fastest": 0.0, "mean": 0.0}
     snapshot = sim.checkpoint()
     sim._hot_enter()        # the kernels as Simulation.advance runs them (the hot groups' copy)
     c, hot = sim.contacts_, sim.hot
@@ -121,10 +128,56 @@ def step_phases(sim, n_steps: int) -> dict:
         t["motion"] += (t1 - t0) + (t4 - t3)
         t["contacts"] += t2 - t1
         t["sums"] += t3 - t2
+        nfree = sim.model.nfree
+        if np.any((sim.moved[:nfree] > 0.5 * sim.skin) & (sim.active[:nfree] != 0)):
+            # rebuild where Simulation.advance would (untimed: the rebuilds are timed in
+            # the windows), so that the groups listed are those of the real loop
+            sim._hot_leave()
+            sim.rebuild()
+            loop.displacement_since_rebuild(geo, st, sim.ref_pos, sim.ref_quat, sim.dt, sim.moved, sim.travel,
+                                            par)
+            sim._hot_enter()
+            c, hot, f = sim.contacts_, sim.hot, sim.features
+            tally["rebuilds"] = tally.get("rebuilds", 0) + 1
+        for k, v in listed_groups(sim).items():
+            tally[k] = tally.get(k, 0) + v
+        # how fast the bodies use up their half skin: the global trigger follows the fastest,
+        # a per-body refresh would follow each one (mean of step bound / (skin / 2))
+        ratio = sim.travel[:nfree, 1] / (0.5 * sim.skin)
+        pace["fastest"] += float(np.max(ratio))
+        pace["mean"] += float(np.mean(ratio))
     sim._hot_leave()
     sim.restore(snapshot)
     n = sim.model.nfree
-    return {f"us_{k}": 1e6 * v / (n_steps * n) for k, v in t.items()}
+    out = {f"us_{k}": 1e6 * v / (n_steps * n) for k, v in t.items()}
+    out.update({f"{k}_per_body": v / (n_steps * n) for k, v in tally.items() if k != "rebuilds"})
+    out["phase_rebuilds"] = tally.get("rebuilds", 0)
+    out["phase_steps"] = n_steps
+    # half skins used per 1000 steps: by the fastest body (the global trigger's rebuild
+    # rate, up to the bounds' slack) and by the mean body (a per-body refresh's rate)
+    out.update({f"half_skins_per_1000_{k}": 1000.0 * v / n_steps for k, v in pace.items()})
+    return out
+
+
+def listed_groups(sim) -> dict:
+    """What the next contacts kernel will visit (loop._evaluate_range's tests, in numpy,
+    outside the timed calls): every pair block (its odometer), the blocks not proven apart
+    whole (their summaries), and the groups listed for evaluation, from the dense hot copy
+    and from the (spread) group arrays.  The limit is the odometer before this step's
+    bound is added, so the counts can fall short by the groups within one step of it."""
+    pairs, c, hot = sim.pairs, sim.contacts_, sim.hot
+    limit = pairs.travel * (1.0 + 1.0e-12) + 1.0e-15
+    npair = pairs.body_i.shape[0]
+    whole_apart = pairs.gap_ref > limit
+    cold_apart = whole_apart | (pairs.cold_gap > limit)
+    block_of_group = np.repeat(np.arange(npair), np.diff(pairs.start))
+    block_of_hot = np.repeat(np.arange(npair), np.diff(pairs.hot_start))
+    cold_listed = ~cold_apart[block_of_group] & ~(c.gap_ref > limit[block_of_group])
+    hot_listed = ~whole_apart[block_of_hot] & ~(hot.gap_ref > limit[block_of_hot]) if block_of_hot.shape[0] \
+        else np.zeros(0, bool)
+    return {"blocks": npair, "open_blocks": int(np.count_nonzero(~whole_apart)),
+            "listed_cold": int(np.count_nonzero(cold_listed)), "listed_hot": int(np.count_nonzero(hot_listed)),
+            "touching": int(np.count_nonzero(c.kind != 0) + np.count_nonzero(hot.kind != 0))}
 
 
 def measure(n: int, threads: int, warmup: float, window: float, repeat: int, skin=None, walls=False):
@@ -187,7 +240,8 @@ def main(argv=None):
     measure(20, 1, 0.001, 0.001, 1)
     print(f"{'bricks':>7} {'threads':>7} {'us/body-step':>13} {'body-steps/s':>13} {'contacts/body':>13} "
           f"{'rebuild %':>9} {'rebuilds/1000':>13} {'peak MB':>8} {'dt':>9} {'t_end':>6} {'groups/body':>11} "
-          f"{'feats/body':>10} {'motion':>7} {'contacts':>8} {'sums':>6}")
+          f"{'feats/body':>10} {'motion':>7} {'contacts':>8} {'sums':>6} {'blocks/body':>11} {'open blocks':>11} "
+          f"{'listed/body':>11} {'of them hot':>11} {'fastest':>8} {'mean':>6}")
     for n in args.bricks:
         for th in args.threads:
             m = measure(n, th, args.warmup, args.window, args.repeat, args.skin, args.walls)
@@ -195,7 +249,10 @@ def main(argv=None):
                   f"{m['contacts_per_body']:13.2f} {100 * m['rebuild_share']:9.1f} "
                   f"{m['rebuilds_per_1000_steps']:13.1f} {m['peak_rss_MB']:8.0f} {m['dt']:9.2e} "
                   f"{m['t_end']:6.3f} {m['groups_per_body']:11.1f} {m['features_per_body']:10.1f} "
-                  f"{m['us_motion']:7.3f} {m['us_contacts']:8.3f} {m['us_sums']:6.3f}", flush=True)
+                  f"{m['us_motion']:7.3f} {m['us_contacts']:8.3f} {m['us_sums']:6.3f} {m['blocks_per_body']:11.2f} "
+                  f"{m['open_blocks_per_body']:11.2f} {m['listed_cold_per_body'] + m['listed_hot_per_body']:11.2f} "
+                  f"{m['listed_hot_per_body']:11.2f} {m['half_skins_per_1000_fastest']:8.1f} "
+                  f"{m['half_skins_per_1000_mean']:6.1f}", flush=True)
 
 
 if __name__ == "__main__":
