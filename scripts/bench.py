@@ -102,18 +102,43 @@ def step_phases(sim, n_steps: int) -> dict:
     called one by one, with the lists rebuilt (untimed) where the loop would:
     motion (drift, kick, displacement check) and contacts (narrow phase: the
     closest candidate feature of every group, and the contact laws; fused in one
-    kernel), force sums."""
+    kernel), force sums.  Then the same steps again, untimed, counting what the
+    contacts kernel visits (listed_groups) and how fast the bodies use up their half
+    skin (counting between the timed calls would cool the caches they use)."""
+    snapshot = sim.checkpoint()
+    t = _replay(sim, n_steps, timed=True)
+    sim.restore(snapshot)
+    tally, pace = _replay(sim, n_steps, timed=False)
+    sim.restore(snapshot)
+    n = sim.model.nfree
+    out = {f"us_{k}": 1e6 * v / (n_steps * n) for k, v in t.items()}
+    out.update({f"{k}_per_body": v / (n_steps * n) for k, v in tally.items() if k != "rebuilds"})
+    out["phase_rebuilds"] = tally.get("rebuilds", 0)
+    out["phase_steps"] = n_steps
+    # half skins used per 1000 steps: by the fastest body (the global trigger's rebuild
+    # rate, up to the bounds' slack) and by the mean body (a per-body refresh's rate)
+    out.update({f"half_skins_per_1000_{k}": 1000.0 * v / n_steps for k, v in pace.items()})
+    return out
+
+
+def _replay(sim, n_steps: int, timed: bool):
+    """n_steps steps of loop.advance's kernels called one by one, the lists rebuilt where
+    Simulation.advance would rebuild them; timed: the seconds of each phase, else the
+    counts (listed_groups, summed over the steps) and the pace of the bodies."""
     from dembox.engine import loop
 
-    geo, st, c, f, law = sim.model.geometry, sim.state, sim.contacts_, sim.features, sim.law
+    geo, st, law = sim.model.geometry, sim.state, sim.law
     par = sim.parallel
+    nfree = sim.model.nfree
     t = {"motion": 0.0, "contacts": 0.0, "sums": 0.0}
     tally = {}
     pace = {"fastest": 0.0, "mean": 0.0}
-    snapshot = sim.checkpoint()
     sim._hot_enter()        # the kernels as Simulation.advance runs them (the hot groups' copy)
-    c, hot = sim.contacts_, sim.hot
+    c, hot, f = sim.contacts_, sim.hot, sim.features
     for _ in range(n_steps):
+        if not timed:
+            for k, v in listed_groups(sim).items():
+                tally[k] = tally.get(k, 0) + v
         t0 = time.perf_counter()
         loop.drift(geo, st, sim.dt, par)
         t1 = time.perf_counter()
@@ -128,7 +153,12 @@ def step_phases(sim, n_steps: int) -> dict:
         t["motion"] += (t1 - t0) + (t4 - t3)
         t["contacts"] += t2 - t1
         t["sums"] += t3 - t2
-        nfree = sim.model.nfree
+        if not timed:
+            # how fast the bodies use up their half skin: the global trigger follows the
+            # fastest, a per-body refresh would follow each one (step bound / (skin / 2))
+            ratio = sim.travel[:nfree, 1] / (0.5 * sim.skin)
+            pace["fastest"] += float(np.max(ratio))
+            pace["mean"] += float(np.mean(ratio))
         if np.any((sim.moved[:nfree] > 0.5 * sim.skin) & (sim.active[:nfree] != 0)):
             # rebuild where Simulation.advance would (untimed: the rebuilds are timed in
             # the windows), so that the groups listed are those of the real loop
@@ -139,24 +169,8 @@ def step_phases(sim, n_steps: int) -> dict:
             sim._hot_enter()
             c, hot, f = sim.contacts_, sim.hot, sim.features
             tally["rebuilds"] = tally.get("rebuilds", 0) + 1
-        for k, v in listed_groups(sim).items():
-            tally[k] = tally.get(k, 0) + v
-        # how fast the bodies use up their half skin: the global trigger follows the fastest,
-        # a per-body refresh would follow each one (mean of step bound / (skin / 2))
-        ratio = sim.travel[:nfree, 1] / (0.5 * sim.skin)
-        pace["fastest"] += float(np.max(ratio))
-        pace["mean"] += float(np.mean(ratio))
     sim._hot_leave()
-    sim.restore(snapshot)
-    n = sim.model.nfree
-    out = {f"us_{k}": 1e6 * v / (n_steps * n) for k, v in t.items()}
-    out.update({f"{k}_per_body": v / (n_steps * n) for k, v in tally.items() if k != "rebuilds"})
-    out["phase_rebuilds"] = tally.get("rebuilds", 0)
-    out["phase_steps"] = n_steps
-    # half skins used per 1000 steps: by the fastest body (the global trigger's rebuild
-    # rate, up to the bounds' slack) and by the mean body (a per-body refresh's rate)
-    out.update({f"half_skins_per_1000_{k}": 1000.0 * v / n_steps for k, v in pace.items()})
-    return out
+    return t if timed else (tally, pace)
 
 
 def listed_groups(sim) -> dict:
