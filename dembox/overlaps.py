@@ -82,13 +82,13 @@ def core_penetration(geo, wv, wn, i, j) -> float:
 
 def initial_overlaps(sim) -> OverlapReport:
     """The overlaps of an initialised Simulation (its contacts at the current step)."""
-    from .engine import neighbors
+    from .engine import broad_phase
     m = sim.model
     geo = m.geometry
     st = sim.state
     rep = OverlapReport()
-    pair_i, pair_j = neighbors.body_pairs(geo, st.pos, st.world_vertices, st.world_normals, 0.0,
-                                          sim.active, st.rot)
+    pair_i, pair_j = broad_phase.body_pairs(geo, st.pos, st.world_vertices, st.world_normals, 0.0,
+                                            sim.active, st.rot, parallel=sim.parallel)
     for i, j in zip(pair_i.tolist(), pair_j.tolist()):
         depth = core_penetration(geo, st.world_vertices, st.world_normals, i, j)
         if depth > CORE_TOLERANCE:

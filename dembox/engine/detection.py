@@ -15,7 +15,7 @@ below r_i + r_j.  Contact points come from elementary tests:
 
 A vertex makes at most one contact with a body, and moves smoothly from face
 to edge to vertex of the other body: its contact *group* (the vertex and the
-other body) keeps one force history.  The Verlet lists (neighbors.py) give
+other body) keeps one force history.  The Verlet lists (groups.py) give
 each group the few features of the other body that can come within reach
 before the next rebuild; only those are tested each step.
 
@@ -73,19 +73,21 @@ def point_face(px, py, pz, f, geo, wv, wn):
 
 
 @njit(cache=True, _nrt=False, inline='always')
-def segment_segment_distance2(p1x, p1y, p1z, q1x, q1y, q1z, p2x, p2y, p2z, q2x, q2y, q2z):
-    """Squared distance between segments [p1, q1] and [p2, q2] (closest points clamped)."""
+def segment_distance2(p1x, p1y, p1z, q1x, q1y, q1z, p2x, p2y, p2z, q2x, q2y, q2z):
+    """Squared distance between the segments [p1, q1] and [p2, q2]: the clamped closest
+    points (Ericson, Real-Time Collision Detection, 5.1.9), near-parallel segments
+    (sin^2 of their angle below 1e-12) and degenerate ones (a point) included."""
     d1x, d1y, d1z = q1x - p1x, q1y - p1y, q1z - p1z
     d2x, d2y, d2z = q2x - p2x, q2y - p2y, q2z - p2z
     rx, ry, rz = p1x - p2x, p1y - p2y, p1z - p2z
     a = d1x * d1x + d1y * d1y + d1z * d1z
     e = d2x * d2x + d2y * d2y + d2z * d2z
-    f = d2x * rx + d2y * ry + d2z * rz
-    c = d1x * rx + d1y * ry + d1z * rz
     b = d1x * d2x + d1y * d2y + d1z * d2z
+    c = d1x * rx + d1y * ry + d1z * rz
+    f = d2x * rx + d2y * ry + d2z * rz
     denom = a * e - b * b
     s = 0.0
-    if denom > 1e-300:
+    if denom > 1.0e-12 * a * e:
         s = min(1.0, max(0.0, (b * f - c * e) / denom))
     t = (b * s + f) / e if e > 0.0 else 0.0
     if t < 0.0:
@@ -94,10 +96,10 @@ def segment_segment_distance2(p1x, p1y, p1z, q1x, q1y, q1z, p2x, p2y, p2z, q2x, 
     elif t > 1.0:
         t = 1.0
         s = min(1.0, max(0.0, (b - c) / a)) if a > 0.0 else 0.0
-    x = p1x + s * d1x - p2x - t * d2x
-    y = p1y + s * d1y - p2y - t * d2y
-    z = p1z + s * d1z - p2z - t * d2z
-    return x * x + y * y + z * z
+    dx = p1x + s * d1x - (p2x + t * d2x)
+    dy = p1y + s * d1y - (p2y + t * d2y)
+    dz = p1z + s * d1z - (p2z + t * d2z)
+    return dx * dx + dy * dy + dz * dz
 
 
 @njit(cache=True, _nrt=False)
@@ -393,32 +395,9 @@ def listed_features_distance_bound(px, py, pz, feat_type, feat_index, start, sto
 
 @njit(cache=True, inline="always", _nrt=False)
 def segment_distance(ea, eb, geo, wv):
-    """Distance between the edges ea and eb as segments (world vertices wv): the clamped
-    closest points of two segments (parallel ones included)."""
+    """Distance between the edges ea and eb as segments (world vertices wv)."""
     pax, pay, paz, qax, qay, qaz, pbx, pby, pbz, qbx, qby, qbz = edge_pair_endpoints(ea, eb, geo, wv)
-    d1x, d1y, d1z = qax - pax, qay - pay, qaz - paz
-    d2x, d2y, d2z = qbx - pbx, qby - pby, qbz - pbz
-    rx, ry, rz = pax - pbx, pay - pby, paz - pbz
-    a = d1x * d1x + d1y * d1y + d1z * d1z
-    e = d2x * d2x + d2y * d2y + d2z * d2z
-    b = d1x * d2x + d1y * d2y + d1z * d2z
-    c = d1x * rx + d1y * ry + d1z * rz
-    f = d2x * rx + d2y * ry + d2z * rz
-    denom = a * e - b * b
-    s = 0.0
-    if denom > 1.0e-12 * a * e:
-        s = min(1.0, max(0.0, (b * f - c * e) / denom))
-    t = (b * s + f) / e
-    if t < 0.0:
-        t = 0.0
-        s = min(1.0, max(0.0, -c / a))
-    elif t > 1.0:
-        t = 1.0
-        s = min(1.0, max(0.0, (b - c) / a))
-    dx = pax + s * d1x - (pbx + t * d2x)
-    dy = pay + s * d1y - (pby + t * d2y)
-    dz = paz + s * d1z - (pbz + t * d2z)
-    return math.sqrt(dx * dx + dy * dy + dz * dz)
+    return math.sqrt(segment_distance2(pax, pay, paz, qax, qay, qaz, pbx, pby, pbz, qbx, qby, qbz))
 
 
 #: edges closer to parallel than this (sine of their angle) get no interior margin: the
@@ -492,3 +471,202 @@ def edge_interior_margin(ea, eb, geo, wv):
                                       (vy - cos * uy) / sin, (vz - cos * uz) / sin, pax, pay, paz,
                                       qax, qay, qaz, k_rot, pad))
     return min(margin, sin / (4.0 * w))
+
+
+# --------------------------------------------------------------------------- contact groups now
+# The narrow phase of one contact group at the current positions: what loop._evaluate_group
+# hands to the contact law.  Each returns (kind, overlap, point, normal, gap, lost); kind 0
+# when apart.  Each is inlined at a single call site (compile time grows faster than the
+# code inlined; docs/physics.md, "Where the model lives").
+
+@njit(cache=True, _nrt=False, inline='always')
+def edge_group_contact(c, g, geo, wv, useful_gap):
+    """Edge-edge group g now: (kind, overlap, point, normal, gap, lost), kind 0 when apart.
+
+    gap: when apart, a relative travel of the two bodies (the growth of the pair's
+    odometer, loop._apart_limit) below which the group stays apart, if it exceeds
+    useful_gap, else -inf (not worth computing: the group cannot be skipped); -inf when
+    touching.  It is the distance between the two swept edges (a lower bound: segment
+    distance minus the radii), or, for edges within reach whose closest points are not
+    interior, the travel before they can become interior (edge_interior_margin),
+    whichever is larger.
+
+    Deep contacts (docs/physics.md): when the edges were touching and their closest
+    points now lie on the other side of each other (the direction from eb to ea opposes
+    the previous normal), the edges have passed through each other: the contact goes
+    on with the previous side, overlap r_i + r_j + distance.  lost: a contact deeper
+    than r_i + r_j opened (its closest points left the edges' interiors)."""
+    ri = geo.radius[c.body_i[g]]
+    rj = geo.radius[c.body_j[g]]
+    rsum = ri + rj
+    ok, dist, ax, ay, az, bx, by, bz = edge_edge_contact(c.vertex[g], c.other[g], geo, wv)
+    if ok and c.kind[g] != KIND_NONE and ((ax - bx) * c.normal[g, 0] + (ay - by) * c.normal[g, 1]
+                                          + (az - bz) * c.normal[g, 2]) < 0.0:
+        # passed through each other: the previous side, overlap r_i + r_j + distance
+        nx, ny, nz = (bx - ax) / dist, (by - ay) / dist, (bz - az) / dist
+        h = rsum + dist
+    elif not ok or dist >= rsum:
+        if ok:
+            gap = dist - rsum        # interior closest points: the segment distance itself
+        else:
+            gap = segment_distance(c.vertex[g], c.other[g], geo, wv) - rsum
+            if gap <= useful_gap:
+                # within reach but the closest points are not interior (a corner against
+                # an edge: the vertex groups carry it): apart until they can become interior
+                gap = max(gap, edge_interior_margin(c.vertex[g], c.other[g], geo, wv))
+        if gap <= useful_gap:
+            gap = -math.inf
+        lost = c.kind[g] != KIND_NONE and c.overlap[g] > rsum
+        return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, gap, lost
+    else:
+        nx, ny, nz = (ax - bx) / dist, (ay - by) / dist, (az - bz) / dist
+        h = rsum - dist
+    return (KIND_EDGE_EDGE, h,
+            0.5 * ((ax - ri * nx) + (bx + rj * nx)), 0.5 * ((ay - ri * ny) + (by + rj * ny)),
+            0.5 * ((az - ri * nz) + (bz + rj * nz)), nx, ny, nz, -math.inf, False)
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def _in_vertex_region(v, px, py, pz, geo, wv):
+    """True when p lies in the Voronoi region of the convex core's vertex v:
+    (p - v) . (u - v) <= 0 for every vertex u joined to v by an edge."""
+    vx, vy, vz = wv[v, 0], wv[v, 1], wv[v, 2]
+    for k in range(geo.vertex_nbr_start[v], geo.vertex_nbr_start[v + 1]):
+        u = geo.vertex_nbr[k]
+        if (px - vx) * (wv[u, 0] - vx) + (py - vy) * (wv[u, 1] - vy) + (pz - vz) * (wv[u, 2] - vz) > 0.0:
+            return False
+    return True
+
+
+#: deep contacts: the faces that may carry on a contact are those whose normal is within
+#: 60 degrees of the contact's previous normal (cos 60 = 0.5; see vertex_group_contact)
+DEEP_ALIGNED = 0.5
+
+
+@njit(cache=True, _nrt=False, inline='always')
+def vertex_group_contact(c, feats, g, geo, wv, pos, rot, useful_gap):
+    """Vertex group g now: (kind, overlap, point, normal, gap, lost), kind 0 when apart.
+
+    gap: when apart, a lower bound on the distance from the swept vertex to the listed
+    features (listed_features_distance_bound minus the radii) if the closest feature's
+    distance leaves room for it to exceed useful_gap, else -inf; -inf when touching.
+
+    Deep contacts (the vertex has gone through the surface of the other core; docs/physics.md):
+    * the group was touching and now the closest listed feature is out of reach, or the
+      direction from it to the vertex opposes the previous normal (the vertex crossed
+      it: a thin plate's mid-plane, an edge), or the vertex is inside the other (closed)
+      core: the contact goes on with the listed face, within 60 degrees of the previous
+      normal, whose plane the vertex is least behind (for an open core such as a
+      rectangle, a face the vertex projects into): overlap r_i + r_j - d, d < 0 the
+      plane distance.  None found: the contact opens, and lost is True when it had to
+      go on (the vertex crossed a feature or is inside, or the overlap was beyond
+      r_i + r_j): the model cannot follow it;
+    * a new contact (no history) of a vertex inside the other closed core, reported by
+      an edge or vertex within reach: the listed face whose plane it is least behind.
+    A vertex is inside a closed core when some listed edge or vertex is within reach and
+    it is behind every listed face (with the lists' guarantee, a vertex outside within
+    r_i + r_j of the core is in front of a listed face).  Apart groups (the skipped
+    ones included) report no contact unless a listed feature is within r_i + r_j, as
+    before, so the gap bounds of the skipping stay valid; touching groups are never
+    skipped."""
+    i = c.body_i[g]
+    j = c.body_j[g]
+    ri = geo.radius[i]
+    rj = geo.radius[j]
+    rsum = ri + rj
+    side = c.side[g]
+    v = c.vertex[g]
+    px, py, pz = wv[v, 0], wv[v, 1], wv[v, 2]
+    other = j if side == SIDE_VERTEX_OF_I else i
+    # the vertex in the other body's frame: the features there are static
+    r00, r01, r02 = rot[other, 0, 0], rot[other, 0, 1], rot[other, 0, 2]
+    r10, r11, r12 = rot[other, 1, 0], rot[other, 1, 1], rot[other, 1, 2]
+    r20, r21, r22 = rot[other, 2, 0], rot[other, 2, 1], rot[other, 2, 2]
+    dx, dy, dz = px - pos[other, 0], py - pos[other, 1], pz - pos[other, 2]
+    bx = r00 * dx + r10 * dy + r20 * dz
+    by = r01 * dx + r11 * dy + r21 * dz
+    bz = r02 * dx + r12 * dy + r22 * dz
+    start = c.feat_start[g]
+    stop = c.feat_stop[g]
+    ftype, feat, dist, cbx, cby, cbz, nbx, nby, nbz, max_plane = closest_listed_feature_body(
+        bx, by, bz, other, feats.ftype, feats.findex, start, stop, geo)
+    touching = c.kind[g] != KIND_NONE
+    # the previous direction from the other core to the vertex (world)
+    sgn = 1.0 if side == SIDE_VERTEX_OF_I else -1.0
+    ox, oy, oz = sgn * c.normal[g, 0], sgn * c.normal[g, 1], sgn * c.normal[g, 2]
+    found = ftype != FEATURE_NONE and dist < rsum
+    inside = (found and ftype != FEATURE_FACE and geo.body_closed[other]
+              and max_plane < 0.0 and max_plane > -math.inf)
+    deep = inside or (touching and not found)
+    nx = ny = nz = 0.0
+    if not deep:
+        nx = r00 * nbx + r01 * nby + r02 * nbz
+        ny = r10 * nbx + r11 * nby + r12 * nbz
+        nz = r20 * nbx + r21 * nby + r22 * nbz
+        deep = touching and nx * ox + ny * oy + nz * oz <= 0.0      # crossed the feature
+    apart = not deep and not found
+    lost = False
+    if deep:
+        # the face to carry on: a touching contact's within DEEP_ALIGNED of its previous
+        # direction (in the other body's frame), a new contact's any listed face
+        obx = oby = obz = 0.0
+        aligned = -math.inf
+        need_inside = False
+        if touching:
+            obx = r00 * ox + r10 * oy + r20 * oz
+            oby = r01 * ox + r11 * oy + r21 * oz
+            obz = r02 * ox + r12 * oy + r22 * oz
+            aligned = DEEP_ALIGNED
+            need_inside = not geo.body_closed[other]
+        face, d = deep_listed_face(bx, by, bz, obx, oby, obz, aligned, need_inside,
+                                   feats.ftype, feats.findex, start, stop, geo)
+        if face < 0:
+            if found:
+                # crossed a feature or inside, with no face to carry on: the model cannot follow
+                return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -math.inf, touching
+            apart = True
+            lost = touching and c.overlap[g] > rsum
+        else:
+            bn = geo.shape_normals
+            ftype = FEATURE_FACE
+            dist = d
+            nbx, nby, nbz = bn[face, 0], bn[face, 1], bn[face, 2]
+            cbx, cby, cbz = bx - d * nbx, by - d * nby, bz - d * nbz
+            nx = r00 * nbx + r01 * nby + r02 * nbz
+            ny = r10 * nbx + r11 * nby + r12 * nbz
+            nz = r20 * nbx + r21 * nby + r22 * nbz
+    if apart:
+        return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, _vertex_gap(
+            bx, by, bz, feats, start, stop, geo, dist, rsum, useful_gap), lost
+    cx = pos[other, 0] + r00 * cbx + r01 * cby + r02 * cbz
+    cy = pos[other, 1] + r10 * cbx + r11 * cby + r12 * cbz
+    cz = pos[other, 2] + r20 * cbx + r21 * cby + r22 * cbz
+    if ftype == FEATURE_VERTEX:
+        # vertex-vertex is counted once (from the vertex of i), and only between
+        # vertices that are each other's closest feature (feat: a shape-table vertex)
+        w = feat - geo.shape_vert_start[geo.shape_index[other]] + geo.vert_start[other]
+        if side != SIDE_VERTEX_OF_I or not _in_vertex_region(v, wv[w, 0], wv[w, 1], wv[w, 2],
+                                                             geo, wv):
+            # within reach but counted elsewhere: never skipped
+            return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -math.inf, False
+    kind = vertex_kind(ftype)
+    if side == SIDE_VERTEX_OF_I:
+        # n from j's core to the vertex of i
+        return (kind, rsum - dist, 0.5 * ((px - ri * nx) + (cx + rj * nx)),
+                0.5 * ((py - ri * ny) + (cy + rj * ny)), 0.5 * ((pz - ri * nz) + (cz + rj * nz)),
+                nx, ny, nz, -math.inf, False)
+    # vertex of j: n points from i's core to it; the contact normal (j -> i) is -n
+    return (kind, rsum - dist, 0.5 * ((cx + ri * nx) + (px - rj * nx)),
+            0.5 * ((cy + ri * ny) + (py - rj * ny)), 0.5 * ((cz + ri * nz) + (pz - rj * nz)),
+            -nx, -ny, -nz, -math.inf, False)
+
+
+@njit(cache=True, _nrt=False, inline='always')
+def _vertex_gap(bx, by, bz, feats, start, stop, geo, dist, rsum, useful_gap):
+    """The gap bound of an apart vertex group (see vertex_group_contact); dist is the
+    closest listed feature's distance (inf when none reports one), an upper bound on
+    the lower bound, so the bound is computed only when it may exceed useful_gap."""
+    if dist - rsum <= useful_gap:
+        return -math.inf
+    gap = listed_features_distance_bound(bx, by, bz, feats.ftype, feats.findex, start, stop, geo) - rsum
+    return gap if gap > useful_gap else -math.inf

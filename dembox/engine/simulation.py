@@ -1,15 +1,21 @@
 """The engine seen from Python: owns the arrays, drives the kernels, measures.
 
-No physics here beyond bookkeeping: the kernels in loop.py and neighbors.py
-do the work.
+No physics here beyond bookkeeping: the kernels do the work (loop.py the step,
+broad_phase.py, groups.py and history.py the list rebuilds, contact_law.py the law and
+its energies).  It chooses the scene's kernel variants (threads or not, edge-edge groups
+or not: loop.step_kernels) once.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from ..model import CONTACT_FIELDS, STATE_FIELDS, Contacts, Features, Model, Pairs, State
-from . import loop, neighbors
-from .detection import KIND_NAMES
+from . import broad_phase, groups, history, loop
+from .contact_law import (E_ADDED_HANDOVER_BB, E_ADDED_HANDOVER_BS, E_DISS_FRICTION_BB, E_DISS_FRICTION_BS,
+                          E_DISS_NORMAL_BB, E_DISS_NORMAL_BS, N_ENERGY_ACC, normal_elastic_energy,
+                          tangential_elastic_energy)
+from .detection import KIND_NAMES, SIDE_EDGE_EDGE
+from .records import ContactSet, StepParams, StepScratch, VerletRef
 
 PARALLEL_MIN_BODIES = 32
 _INT_FIELDS = {"body_i", "body_j", "key", "side", "vertex", "other", "feat_start", "feat_stop", "kind"}
@@ -66,7 +72,7 @@ def initial_energy_from_array(values) -> dict | None:
 
 def uninitialised_contacts(n: int) -> Contacts:
     """n contact groups, every field uninitialised (np.empty): for a rebuild, which
-    writes the identity fields and neighbors.transfer_history all the others."""
+    writes the identity fields and history.transfer_history all the others."""
     return Contacts(**{name: np.empty((n, 3) if name in _VEC_FIELDS else n,
                                       np.int64 if name in _INT_FIELDS else np.float64)
                        for name in CONTACT_FIELDS})
@@ -116,11 +122,11 @@ class Simulation:
         self.ref_quat = np.zeros((nb, 4))
         # counts = [step, rebuilds]
         self.counts = np.zeros(2, np.int64)
-        self.energy_acc = np.zeros(loop.N_ENERGY_ACC)
+        self.energy_acc = np.zeros(N_ENERGY_ACC)
         self.flags = np.zeros(max(model.nfree, 1), np.int64)
         self.moved = np.zeros(max(model.nfree, 1))
         #: per free body: the odometer (a bound on the path length of its core points since
-        #: the last rebuild, m) and the last step's displacement bound (loop.evaluate_contacts)
+        #: the last rebuild, m) and the last step's displacement bound (records.VerletRef)
         self.travel = np.zeros((max(model.nfree, 1), 2))
         #: scratch of the contact evaluation, one entry per contact group
         self.work = np.zeros(0, np.int64)
@@ -148,13 +154,47 @@ class Simulation:
         # threads pay off from a few dozen bodies; below, the serial kernels (same results)
         self.parallel = model.nfree >= PARALLEL_MIN_BODIES
         self.law = model.law
-        self.group_workspace = neighbors.GroupWorkspace()
+        #: the scene can have edge-edge groups (loop.scene_has_edge_pairs): the kernel variant
+        #: with the edge narrow phase (a rebuild that finds one switches to it)
+        self.edges = loop.scene_has_edge_pairs(model.geometry)
+        self.kernels = loop.step_kernels(self.parallel, self.edges)
+        self.group_workspace = groups.GroupWorkspace()
         #: new groups per chunk of the history transfer (a work size, not a result)
-        self.transfer_chunk = neighbors.TRANSFER_CHUNK
+        self.transfer_chunk = history.TRANSFER_CHUNK
+
+    # ------------------------------------------------------------------ the kernels' bundles
+    def contact_set(self) -> ContactSet:
+        """The contact groups as the kernels take them (records.ContactSet)."""
+        return ContactSet(self.contacts_, self.hot, self.features, self.pairs)
+
+    def verlet(self) -> VerletRef:
+        """The Verlet-list reference and trigger arrays (records.VerletRef), the
+        Simulation's own arrays (the kernels update them in place)."""
+        return VerletRef(self.ref_pos, self.ref_quat, self.moved, self.travel, self.active)
+
+    def step_params(self, start_up: bool = False) -> StepParams:
+        """The step's parameters (records.StepParams); start_up: the evaluation at t = 0
+        (dt 0, every group evaluated)."""
+        if start_up:
+            return StepParams(0.0, self.model.gravity, float(self.skin), False)
+        return StepParams(float(self.dt), self.model.gravity, float(self.skin), bool(self.skip_apart))
+
+    def scratch(self) -> StepScratch:
+        return StepScratch(self.counts, self.flags, self.work)
+
+    def compile_kernels(self) -> None:
+        """Compile (or load from the cache) the step loop of this scene's variant now,
+        without stepping: a run announces the first-run compilation around it."""
+        self._hot_enter()
+        try:
+            self.kernels.advance(self.model.geometry, self.law, self.state, self.contact_set(), self.verlet(),
+                                 self.step_params(), self.scratch(), 0)
+        finally:
+            self._hot_leave()
 
     def _pairs_of(self, c: Contacts) -> Pairs:
         """The pair blocks of the contact groups c (model.Pairs), with their summaries."""
-        blocks = neighbors.pair_blocks(self.model.nbody, c.body_i, c.body_j, c.gap_ref, c.kind)
+        blocks = groups.pair_blocks(self.model.nbody, c.body_i, c.body_j, c.gap_ref, c.kind)
         n = blocks[1].shape[0]
         return Pairs(*blocks, travel=np.zeros(n), hot_start=np.zeros(n + 1, np.int64),
                      hot_index=np.zeros(0, np.int64), cold_gap=np.full(n, -np.inf))
@@ -164,7 +204,7 @@ class Simulation:
     # not proven apart (touching, within reach), one group in about 30: spread over
     # the group arrays, each costs a cache line per field, 2-3 times its arithmetic
     # (BENCHMARKS.md, session 8).  While the kernels run, the groups the last rebuild
-    # found evaluated (neighbors.transfer_history: new_hot) live in a dense copy, `hot`,
+    # found evaluated (history.transfer_history: new_hot) live in a dense copy, `hot`,
     # and their entries in contacts_ are stand-ins (gap_ref +inf, kind 0) that the
     # kernels pass over; the force sums still visit every group in index order
     # (loop._accumulate_body), so the results are bit-identical with or without the
@@ -207,8 +247,8 @@ class Simulation:
     def _initial_forces(self) -> None:
         self._hot_enter()
         try:
-            loop.initial_forces(self.model.geometry, self.law, self.state, self.contacts_, self.hot, self.features,
-                                self.pairs, self.model.gravity, self.flags, self.travel, self.work, self.parallel)
+            self.kernels.initial_forces(self.model.geometry, self.law, self.state, self.contact_set(), self.verlet(),
+                                        self.step_params(start_up=True), self.scratch())
         finally:
             self._hot_leave()
 
@@ -249,22 +289,22 @@ class Simulation:
         geo = self.model.geometry
         st = self.state
         self.mark_left_domain()
-        pair_i, pair_j = neighbors.body_pairs(geo, st.pos, st.world_vertices, st.world_normals, self.skin,
-                                              self.active, st.rot)
-        (g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type,
-         f_index) = neighbors.build_groups(geo, st.pos, st.rot, st.world_vertices, self.skin,
-                                           pair_i, pair_j, self.group_workspace)
-        new = uninitialised_contacts(g_i.shape[0])
-        for name, arr in (("body_i", g_i), ("body_j", g_j), ("key", g_key), ("side", g_side),
-                          ("vertex", g_vertex), ("other", g_other), ("feat_start", g_fs),
-                          ("feat_stop", g_fe)):
-            getattr(new, name)[:] = arr
+        pair_i, pair_j = broad_phase.body_pairs(geo, st.pos, st.world_vertices, st.world_normals, self.skin,
+                                                self.active, st.rot, parallel=self.parallel)
+        lists = groups.build_groups(geo, st, self.skin, pair_i, pair_j, self.group_workspace,
+                                    parallel=self.parallel)
+        new = uninitialised_contacts(lists.body_i.shape[0])
+        for name in lists._fields[:-1]:
+            getattr(new, name)[:] = getattr(lists, name)
+        if not self.edges and np.any(lists.side == SIDE_EDGE_EDGE):
+            self.edges = True       # (scene_has_edge_pairs said no: a safeguard)
+            self.kernels = loop.step_kernels(self.parallel, self.edges)
         old = self.contacts_
         rsum_old = geo.radius[old.body_i] + geo.radius[old.body_j]
         deep_old = (old.kind != 0) & (old.overlap > rsum_old)
-        features = Features(ftype=f_type, findex=f_index)
+        features = lists.features
         hot_flags = np.empty(new.body_i.shape[0], np.int64)
-        lost = neighbors.transfer_history(old, old.body_i.shape[0], new, self.law, geo, self.energy_acc,
+        lost = history.transfer_history(old, old.body_i.shape[0], new, self.law, geo, self.energy_acc,
                                           self.features, features, self.pairs.start, self.pairs.travel, hot_flags,
                                           np.zeros(old.body_i.shape[0], np.int8), self.parallel,
                                           self.transfer_chunk)
@@ -323,16 +363,13 @@ class Simulation:
         m = self.model
         # the displacement bounds of the current state (the apart-group skipping relies on
         # them; after initialise or restore they are not yet known)
-        loop.displacement_since_rebuild(m.geometry, self.state, self.ref_pos, self.ref_quat, self.dt,
-                                        self.moved, self.travel, self.parallel)
+        loop.displacement_since_rebuild(m.geometry, self.state, self.verlet(), self.dt)
+        params = self.step_params()
         while remaining > 0:
             self._hot_enter()
             try:
-                status, done = loop.advance(m.geometry, self.law, self.state, self.contacts_, self.hot,
-                                            self.features, self.pairs, self.ref_pos, self.ref_quat,
-                                            m.gravity, self.dt, self.skin, remaining, self.counts,
-                                            self.flags, self.moved, self.travel, self.skip_apart, self.work,
-                                            self.active, self.parallel)
+                status, done = self.kernels.advance(m.geometry, self.law, self.state, self.contact_set(),
+                                                    self.verlet(), params, self.scratch(), remaining)
             finally:
                 self._hot_leave()
             remaining -= done
@@ -340,8 +377,7 @@ class Simulation:
                 self._check_flags()
             elif status == loop.STATUS_REBUILD:
                 self.rebuild()
-                loop.displacement_since_rebuild(m.geometry, self.state, self.ref_pos, self.ref_quat,
-                                                self.dt, self.moved, self.travel, self.parallel)
+                loop.displacement_since_rebuild(m.geometry, self.state, self.verlet(), self.dt)
                 inside = self.active[: m.nfree] != 0
                 if np.any(inside & (self.moved[: m.nfree] > 0.5 * self.skin)):
                     b = int(np.argmax(np.where(inside, self.moved[: m.nfree], -1.0)))
@@ -455,23 +491,25 @@ class Simulation:
         kn = self.law.kn[mi, mj]
         en2 = self.law.en2[mi, mj]
         kt = self.law.kt[mi, mj]
-        en = np.where(touching, 0.5 * en2 * kn * c.overlap ** 2, 0.0)
+        # the law's own expressions (contact_law), element by element
+        en = np.where(touching, normal_elastic_energy.py_func(c.overlap, kn, en2), 0.0)
         safe_kt = np.where(kt > 0, kt, 1.0)
-        et = np.where(touching & (kt > 0), np.einsum("ij,ij->i", c.ft, c.ft) / (2.0 * safe_kt), 0.0)
+        et = np.where(touching & (kt > 0), tangential_elastic_energy.py_func(c.ft[:, 0], c.ft[:, 1], c.ft[:, 2],
+                                                                             safe_kt), 0.0)
         support = c.body_j >= nfree
         e["elastic_normal_body_body"] = float(np.sum(en[~support]))
         e["elastic_normal_body_support"] = float(np.sum(en[support]))
         e["elastic_tangential_body_body"] = float(np.sum(et[~support]))
         e["elastic_tangential_body_support"] = float(np.sum(et[support]))
         acc = self.energy_acc
-        e["dissipated_normal_body_body"] = float(acc[loop.E_DISS_NORMAL_BB] + np.sum(c.diss_normal[~support]))
-        e["dissipated_normal_body_support"] = float(acc[loop.E_DISS_NORMAL_BS] + np.sum(c.diss_normal[support]))
-        e["dissipated_friction_body_body"] = float(acc[loop.E_DISS_FRICTION_BB]
+        e["dissipated_normal_body_body"] = float(acc[E_DISS_NORMAL_BB] + np.sum(c.diss_normal[~support]))
+        e["dissipated_normal_body_support"] = float(acc[E_DISS_NORMAL_BS] + np.sum(c.diss_normal[support]))
+        e["dissipated_friction_body_body"] = float(acc[E_DISS_FRICTION_BB]
                                                    + np.sum(c.diss_friction[~support]))
-        e["dissipated_friction_body_support"] = float(acc[loop.E_DISS_FRICTION_BS]
+        e["dissipated_friction_body_support"] = float(acc[E_DISS_FRICTION_BS]
                                                       + np.sum(c.diss_friction[support]))
-        e["added_handover_body_body"] = float(acc[loop.E_ADDED_HANDOVER_BB] + np.sum(c.added_handover[~support]))
-        e["added_handover_body_support"] = float(acc[loop.E_ADDED_HANDOVER_BS]
+        e["added_handover_body_body"] = float(acc[E_ADDED_HANDOVER_BB] + np.sum(c.added_handover[~support]))
+        e["added_handover_body_support"] = float(acc[E_ADDED_HANDOVER_BS]
                                                  + np.sum(c.added_handover[support]))
         e["kinetic"] = e["kinetic_translational"] + e["kinetic_rotational"]
         e["elastic"] = sum(e[k] for k in e if k.startswith("elastic_"))

@@ -1,0 +1,278 @@
+"""The broad phase: which bodies may touch before the next rebuild.
+
+Rebuilt only when some body has moved (translation plus the sweep of its vertices by
+rotation) more than half the skin since the last build, so every pair that can come
+within contact before the next rebuild is listed: no contact is ever found late.
+
+Free bodies are hashed into cubic cells of side 2 * (largest reach) + skin (reach = core
+circumradius + radius); each body looks only at the 27 cells around it.  Fixed bodies
+(supports) are not put in cells, however large: each free body is tested against each
+support by the distance from its centre to the support's core.  Fixed bodies are never
+paired with each other.  A scene with a single free body builds no cells.  The contact
+groups of the pairs found are groups.py's.
+"""
+import numpy as np
+from numba import njit, prange
+
+from .arrays import lower_bound
+from .detection import closest_feature
+
+CELL_BITS = 21
+CELL_OFFSET = 1 << (CELL_BITS - 1)
+CELL_MASK = (1 << CELL_BITS) - 1
+BODY_CHUNK = 32   # bodies per parallel task (see loop.py for why chunks)
+
+
+@njit(cache=True, _nrt=False, inline='always')
+def _cell_key(cx, cy, cz):
+    return (((cx + CELL_OFFSET) & CELL_MASK) << (2 * CELL_BITS)) | \
+        (((cy + CELL_OFFSET) & CELL_MASK) << CELL_BITS) | ((cz + CELL_OFFSET) & CELL_MASK)
+
+
+@njit(cache=True, _nrt=False, inline='always')
+def _support_near(i, j, geo, pos, wv, wn, skin, rot, box_c, box_h, use_boxes):
+    """Whether free body i may touch support j: the distance from i's centre to j's core
+    below core_radius_i + r_i + r_j + skin.  With use_boxes, a centre farther than that
+    from j's oriented core box (a lower bound of the distance to the core) is refused
+    before the feature-by-feature distance."""
+    reach = geo.core_radius[i] + geo.radius[i] + geo.radius[j] + skin
+    if use_boxes:
+        sj = geo.shape_index[j]
+        dx, dy, dz = pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2]
+        gap2 = 0.0
+        for k in range(3):
+            local = rot[j, 0, k] * dx + rot[j, 1, k] * dy + rot[j, 2, k] * dz - box_c[sj, k]
+            out = abs(local) - box_h[sj, k]
+            if out > 0.0:
+                gap2 += out * out
+        if gap2 >= reach * reach:
+            return False
+    res = closest_feature(pos[i, 0], pos[i, 1], pos[i, 2], j, geo, wv, wn)
+    if res[0] != 0:
+        return res[2] < reach
+    # the centre projects on no feature (inside a closed support): keep the pair
+    return True
+
+
+@njit(cache=True, _nrt=False, inline='always')
+def _boxes_separated(i, j, geo, pos, rot, box_c, box_h, margin):
+    """True when the cores of free bodies i and j are certainly more than margin apart:
+    the separating-axis test of their oriented core boxes (body-frame bounding boxes of
+    the cores, box_c / box_h: centre and half-extents per shape), i's grown by margin
+    (which contains every point within margin of it)."""
+    si = geo.shape_index[i]
+    sj = geo.shape_index[j]
+    ea0, ea1, ea2 = box_h[si, 0] + margin, box_h[si, 1] + margin, box_h[si, 2] + margin
+    eb0, eb1, eb2 = box_h[sj, 0], box_h[sj, 1], box_h[sj, 2]
+    # box centres in the world, their offset in i's frame
+    dx = dy = dz = 0.0
+    for k in range(3):
+        ci = pos[i, k] + rot[i, k, 0] * box_c[si, 0] + rot[i, k, 1] * box_c[si, 1] + rot[i, k, 2] * box_c[si, 2]
+        cj = pos[j, k] + rot[j, k, 0] * box_c[sj, 0] + rot[j, k, 1] * box_c[sj, 1] + rot[j, k, 2] * box_c[sj, 2]
+        if k == 0:
+            dx = cj - ci
+        elif k == 1:
+            dy = cj - ci
+        else:
+            dz = cj - ci
+    t0 = rot[i, 0, 0] * dx + rot[i, 1, 0] * dy + rot[i, 2, 0] * dz
+    t1 = rot[i, 0, 1] * dx + rot[i, 1, 1] * dy + rot[i, 2, 1] * dz
+    t2 = rot[i, 0, 2] * dx + rot[i, 1, 2] * dy + rot[i, 2, 2] * dz
+    # R = R_i^T R_j: j's axes in i's frame; A = |R| + eps (near-parallel edges)
+    eps = 1.0e-9
+    r00 = rot[i, 0, 0] * rot[j, 0, 0] + rot[i, 1, 0] * rot[j, 1, 0] + rot[i, 2, 0] * rot[j, 2, 0]
+    r01 = rot[i, 0, 0] * rot[j, 0, 1] + rot[i, 1, 0] * rot[j, 1, 1] + rot[i, 2, 0] * rot[j, 2, 1]
+    r02 = rot[i, 0, 0] * rot[j, 0, 2] + rot[i, 1, 0] * rot[j, 1, 2] + rot[i, 2, 0] * rot[j, 2, 2]
+    r10 = rot[i, 0, 1] * rot[j, 0, 0] + rot[i, 1, 1] * rot[j, 1, 0] + rot[i, 2, 1] * rot[j, 2, 0]
+    r11 = rot[i, 0, 1] * rot[j, 0, 1] + rot[i, 1, 1] * rot[j, 1, 1] + rot[i, 2, 1] * rot[j, 2, 1]
+    r12 = rot[i, 0, 1] * rot[j, 0, 2] + rot[i, 1, 1] * rot[j, 1, 2] + rot[i, 2, 1] * rot[j, 2, 2]
+    r20 = rot[i, 0, 2] * rot[j, 0, 0] + rot[i, 1, 2] * rot[j, 1, 0] + rot[i, 2, 2] * rot[j, 2, 0]
+    r21 = rot[i, 0, 2] * rot[j, 0, 1] + rot[i, 1, 2] * rot[j, 1, 1] + rot[i, 2, 2] * rot[j, 2, 1]
+    r22 = rot[i, 0, 2] * rot[j, 0, 2] + rot[i, 1, 2] * rot[j, 1, 2] + rot[i, 2, 2] * rot[j, 2, 2]
+    a00, a01, a02 = abs(r00) + eps, abs(r01) + eps, abs(r02) + eps
+    a10, a11, a12 = abs(r10) + eps, abs(r11) + eps, abs(r12) + eps
+    a20, a21, a22 = abs(r20) + eps, abs(r21) + eps, abs(r22) + eps
+    # i's face normals
+    if abs(t0) > ea0 + eb0 * a00 + eb1 * a01 + eb2 * a02:
+        return True
+    if abs(t1) > ea1 + eb0 * a10 + eb1 * a11 + eb2 * a12:
+        return True
+    if abs(t2) > ea2 + eb0 * a20 + eb1 * a21 + eb2 * a22:
+        return True
+    # j's face normals
+    if abs(t0 * r00 + t1 * r10 + t2 * r20) > ea0 * a00 + ea1 * a10 + ea2 * a20 + eb0:
+        return True
+    if abs(t0 * r01 + t1 * r11 + t2 * r21) > ea0 * a01 + ea1 * a11 + ea2 * a21 + eb1:
+        return True
+    if abs(t0 * r02 + t1 * r12 + t2 * r22) > ea0 * a02 + ea1 * a12 + ea2 * a22 + eb2:
+        return True
+    # edge x edge axes
+    if abs(t2 * r10 - t1 * r20) > ea1 * a20 + ea2 * a10 + eb1 * a02 + eb2 * a01:
+        return True
+    if abs(t2 * r11 - t1 * r21) > ea1 * a21 + ea2 * a11 + eb0 * a02 + eb2 * a00:
+        return True
+    if abs(t2 * r12 - t1 * r22) > ea1 * a22 + ea2 * a12 + eb0 * a01 + eb1 * a00:
+        return True
+    if abs(t0 * r20 - t2 * r00) > ea0 * a20 + ea2 * a00 + eb1 * a12 + eb2 * a11:
+        return True
+    if abs(t0 * r21 - t2 * r01) > ea0 * a21 + ea2 * a01 + eb0 * a12 + eb2 * a10:
+        return True
+    if abs(t0 * r22 - t2 * r02) > ea0 * a22 + ea2 * a02 + eb0 * a11 + eb1 * a10:
+        return True
+    if abs(t1 * r00 - t0 * r10) > ea0 * a10 + ea1 * a00 + eb1 * a22 + eb2 * a21:
+        return True
+    if abs(t1 * r01 - t0 * r11) > ea0 * a11 + ea1 * a01 + eb0 * a22 + eb2 * a20:
+        return True
+    if abs(t1 * r02 - t0 * r12) > ea0 * a12 + ea1 * a02 + eb0 * a21 + eb1 * a20:
+        return True
+    return False
+
+
+@njit(cache=True, _nrt=False, inline='always')
+def _free_pairs_of(i, geo, pos, rot, box_c, box_h, use_boxes, reach, skin, cells, order, sorted_keys, write,
+                   base, pair_i, pair_j):
+    """Free partners j > i of body i within reach (27 cells around i; the three cells
+    of each (x, y) column have consecutive keys: one search per column): bounding
+    spheres closer than r_i + r_j + skin, then (use_boxes) oriented core boxes."""
+    nfree = sorted_keys.shape[0]
+    n = 0
+    for dx in range(-1, 2):
+        for dy in range(-1, 2):
+            lo = _cell_key(cells[i, 0] + dx, cells[i, 1] + dy, cells[i, 2] - 1)
+            hi = _cell_key(cells[i, 0] + dx, cells[i, 1] + dy, cells[i, 2] + 1)
+            for dz in range(-1, 2):
+                if hi - lo == 2:
+                    if dz > -1:
+                        break      # the whole column was scanned at dz = -1
+                    key = lo
+                    last = hi
+                else:              # the column wraps around the key space
+                    key = _cell_key(cells[i, 0] + dx, cells[i, 1] + dy, cells[i, 2] + dz)
+                    last = key
+                k = lower_bound(sorted_keys, key, 0, sorted_keys.shape[0])
+                while k < nfree and sorted_keys[k] <= last:
+                    j = order[k]
+                    k += 1
+                    if j <= i:
+                        continue
+                    r = reach[i] + reach[j] + skin
+                    ddx = pos[i, 0] - pos[j, 0]
+                    ddy = pos[i, 1] - pos[j, 1]
+                    ddz = pos[i, 2] - pos[j, 2]
+                    if ddx * ddx + ddy * ddy + ddz * ddz < r * r:
+                        if use_boxes and _boxes_separated(i, j, geo, pos, rot, box_c, box_h,
+                                                          geo.radius[i] + geo.radius[j] + skin):
+                            continue
+                        if write:
+                            pair_i[base + n] = i
+                            pair_j[base + n] = j
+                        n += 1
+    if write and n > 1:
+        # free partners ascending (insertion sort of a short list)
+        for a in range(base + 1, base + n):
+            v = pair_j[a]
+            c = a - 1
+            while c >= base and pair_j[c] > v:
+                pair_j[c + 1] = pair_j[c]
+                c -= 1
+            pair_j[c + 1] = v
+    return n
+
+
+@njit(cache=True, _nrt=False)
+def _pairs_range(geo, pos, wv, wn, rot, box_c, box_h, use_boxes, skin, active, reach, cells, order,
+                 sorted_keys, start, stop, write, offsets, counts, pair_i, pair_j):
+    nfree = geo.nfree
+    nbody = geo.radius.shape[0]
+    for i in range(start, stop):
+        base = offsets[i] if write else 0
+        n = 0
+        if active[i] == 0:          # a free body that left the domain: paired with nothing
+            if not write:
+                counts[i] = 0
+            continue
+        if nfree > 1:
+            n = _free_pairs_of(i, geo, pos, rot, box_c, box_h, use_boxes, reach, skin, cells, order,
+                               sorted_keys, write, base, pair_i, pair_j)
+        for j in range(nfree, nbody):
+            if active[j] != 0 and _support_near(i, j, geo, pos, wv, wn, skin, rot, box_c, box_h, use_boxes):
+                if write:
+                    pair_i[base + n] = i
+                    pair_j[base + n] = j
+                n += 1
+        if not write:
+            counts[i] = n
+
+
+def _make_pairs_all(parallel):
+    @njit(cache=True, parallel=parallel, _nrt=False)
+    def pairs_all(geo, pos, wv, wn, rot, box_c, box_h, use_boxes, skin, active, reach, cells, order, sorted_keys,
+                  write, offsets, counts, pair_i, pair_j):
+        """Count (write False) or write the pairs of every free body, in chunks of
+        BODY_CHUNK bodies."""
+        n = geo.nfree
+        for k in prange((n + BODY_CHUNK - 1) // BODY_CHUNK):
+            _pairs_range(geo, pos, wv, wn, rot, box_c, box_h, use_boxes, skin, active, reach, cells, order,
+                         sorted_keys, k * BODY_CHUNK, min(n, (k + 1) * BODY_CHUNK), write, offsets, counts,
+                         pair_i, pair_j)
+    return pairs_all
+
+
+_PAIRS_ALL = {}
+
+
+def _pairs_all(parallel):
+    if parallel not in _PAIRS_ALL:
+        _PAIRS_ALL[parallel] = _make_pairs_all(parallel)
+    return _PAIRS_ALL[parallel]
+
+
+def shape_boxes(geo):
+    """Centre and half-extents (body frame) of the bounding box of each shape's core."""
+    starts = geo.shape_vert_start
+    lo = np.minimum.reduceat(geo.shape_vertices, starts[:-1], axis=0)
+    hi = np.maximum.reduceat(geo.shape_vertices, starts[:-1], axis=0)
+    return np.ascontiguousarray(0.5 * (lo + hi)), np.ascontiguousarray(0.5 * (hi - lo))
+
+
+def body_pairs(geo, pos, wv, wn, skin, active, rot=None, parallel=True):
+    """Sorted (i, j) pairs, i < j, of bodies that may touch before the next rebuild.
+
+    active[b] = 0 takes body b out of the scene (a support removed by a stage, a free
+    body that left the domain: Simulation.mark_left_domain); such free bodies are not
+    put in cells.
+    With rot (the bodies' rotation matrices), free pairs whose bounding spheres
+    are close are also tested with their oriented core boxes, which drops most
+    of the false neighbours of elongated bodies.  parallel: in threads (False: the serial
+    kernel, the same pairs)."""
+    nfree = int(geo.nfree)
+    reach = np.ascontiguousarray(geo.core_radius + geo.radius)
+    cell = 2.0 * float(np.max(reach[:nfree], initial=0.0)) + skin
+    inside = active[:nfree] != 0
+    # bodies that left the domain may be far away: no cell (their cell numbers are not used)
+    cells = np.floor(np.where(inside[:, None], pos[:nfree], 0.0) / cell).astype(np.int64)
+    keys = ((((cells[:, 0] + CELL_OFFSET) & CELL_MASK) << (2 * CELL_BITS))
+            | (((cells[:, 1] + CELL_OFFSET) & CELL_MASK) << CELL_BITS)
+            | ((cells[:, 2] + CELL_OFFSET) & CELL_MASK))
+    if np.all(inside):
+        order = np.argsort(keys, kind="stable")
+    else:
+        kept = np.flatnonzero(inside)
+        order = kept[np.argsort(keys[kept], kind="stable")]
+    sorted_keys = np.ascontiguousarray(keys[order])
+    counts = np.zeros(nfree, np.int64)
+    empty = np.empty(0, np.int64)
+    use_boxes = rot is not None
+    if use_boxes:
+        box_c, box_h = shape_boxes(geo)
+    else:
+        rot, box_c, box_h = np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros((0, 3))
+    _pairs_all(parallel)(geo, pos, wv, wn, rot, box_c, box_h, use_boxes, skin, active, reach, cells, order, sorted_keys,
+               False, empty, counts, empty, empty)
+    offsets = np.zeros(nfree + 1, np.int64)
+    np.cumsum(counts, out=offsets[1:])
+    pair_i = np.empty(int(offsets[nfree]), np.int64)
+    pair_j = np.empty(int(offsets[nfree]), np.int64)
+    _pairs_all(parallel)(geo, pos, wv, wn, rot, box_c, box_h, use_boxes, skin, active, reach, cells, order, sorted_keys,
+               True, offsets, counts, pair_i, pair_j)
+    return pair_i, pair_j

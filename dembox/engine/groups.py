@@ -1,0 +1,413 @@
+"""Contact groups: which features of a pair of bodies may touch before the next rebuild.
+
+For each body pair of the broad phase (broad_phase.py): every vertex of either body
+that comes within r_i + r_j + skin of the other core makes a group listing the features
+of the other body within that distance; every pair of edges within that distance makes
+an edge-edge group.  Groups are sorted by (i, j, sub-key), the sub-key being the
+contact identity of detection.py; their force history is carried over from the
+previous list by history.py.  pair_blocks derives the groups' pair blocks (model.Pairs).
+"""
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from ..model import Features
+from .detection import (FEATURE_EDGE, FEATURE_FACE, FEATURE_VERTEX, SIDE_EDGE_EDGE, SIDE_VERTEX_OF_I,
+                        SIDE_VERTEX_OF_J, segment_distance2)
+from .geometry import closest_on_segment
+from .records import GroupLists
+
+PAIR_CHUNK = 16
+#: the group fields of the scratch and output rows (records.GroupLists order), and the
+#: feature fields (model.Features order)
+GROUP_ROWS = 8
+FEATURE_ROWS = 2
+
+
+@njit(cache=True, _nrt=False, inline='always')
+def _core_box(b, geo):
+    """Body-frame bounding box of body b's core: (lo x, y, z, hi x, y, z)."""
+    bv = geo.shape_vertices
+    s = geo.shape_index[b]
+    v0 = geo.shape_vert_start[s]
+    lx, ly, lz = bv[v0, 0], bv[v0, 1], bv[v0, 2]
+    hx, hy, hz = lx, ly, lz
+    for v in range(v0 + 1, geo.shape_vert_start[s + 1]):
+        lx = min(lx, bv[v, 0])
+        ly = min(ly, bv[v, 1])
+        lz = min(lz, bv[v, 2])
+        hx = max(hx, bv[v, 0])
+        hy = max(hy, bv[v, 1])
+        hz = max(hz, bv[v, 2])
+    return lx, ly, lz, hx, hy, hz
+
+
+@njit(cache=True, _nrt=False, inline='always')
+def _to_body(px, py, pz, b, pos, rot):
+    """World point p in body b's frame: R_b^T (p - x_b)."""
+    dx, dy, dz = px - pos[b, 0], py - pos[b, 1], pz - pos[b, 2]
+    return (rot[b, 0, 0] * dx + rot[b, 1, 0] * dy + rot[b, 2, 0] * dz,
+            rot[b, 0, 1] * dx + rot[b, 1, 1] * dy + rot[b, 2, 1] * dz,
+            rot[b, 0, 2] * dx + rot[b, 1, 2] * dy + rot[b, 2, 2] * dz)
+
+
+@njit(cache=True, _nrt=False, inline='always')
+def _box_gap2(x, y, z, lx, ly, lz, hx, hy, hz):
+    """Squared distance from a point to a box (0 inside): a lower bound of the distance
+    to any convex core that the box bounds."""
+    gx = max(lx - x, 0.0, x - hx)
+    gy = max(ly - y, 0.0, y - hy)
+    gz = max(lz - z, 0.0, z - hz)
+    return gx * gx + gy * gy + gz * gz
+
+
+@njit(cache=True, _nrt=False, inline='always')
+def _boxes_apart(ax, ay, az, cx, cy, cz, lx, ly, lz, hx, hy, hz, reach):
+    """True when the bounding box of segment [a, c] is more than reach from the box
+    [l, h] on some axis: the segment is then farther than reach from anything in the box."""
+    return (min(ax, cx) > hx + reach or max(ax, cx) < lx - reach
+            or min(ay, cy) > hy + reach or max(ay, cy) < ly - reach
+            or min(az, cz) > hz + reach or max(az, cz) < lz - reach)
+
+
+@njit(cache=True, _nrt=False, inline='always')
+def _vertex_groups(src, dst, k_offset, side, i, j, geo, local, reach, write, g_cap, f_cap, g, f, out_g, out_f):
+    """Groups of the vertices of body src against body dst; returns the new (g, f).
+
+    Works in dst's frame, where its features are fixed (local[k] holds src's vertex k
+    there): a vertex farther than reach from dst's core box is
+    skipped at once; for the others the faces
+    (plane distance and distance outside the polygon), edges and vertices of
+    dst within reach are listed, as indices into the shape tables."""
+    bv = geo.shape_vertices
+    sd = geo.shape_index[dst]
+    lx, ly, lz, hx, hy, hz = _core_box(dst, geo)
+    reach2 = reach * reach
+    for k in range(geo.vert_start[src + 1] - geo.vert_start[src]):
+        v = geo.vert_start[src] + k
+        px, py, pz = local[k, 0], local[k, 1], local[k, 2]
+        if _box_gap2(px, py, pz, lx, ly, lz, hx, hy, hz) >= reach2:
+            continue
+        f0 = f
+        for face in range(geo.shape_face_start[sd], geo.shape_face_start[sd + 1]):
+            margin = abs(px * geo.shape_normals[face, 0] + py * geo.shape_normals[face, 1]
+                         + pz * geo.shape_normals[face, 2] - geo.shape_face_offset[face])
+            if margin >= reach:
+                continue
+            for e in range(geo.shape_face_poly[face], geo.shape_face_poly[face + 1]):
+                out = geo.shape_face_edge_offset[e] - (px * geo.shape_face_edge_normal[e, 0]
+                                                       + py * geo.shape_face_edge_normal[e, 1]
+                                                       + pz * geo.shape_face_edge_normal[e, 2])
+                margin = max(margin, out)
+            if margin < reach:
+                if write and f < f_cap:
+                    out_f[0, f] = FEATURE_FACE
+                    out_f[1, f] = face
+                f += 1
+        for e in range(geo.shape_edge_start[sd], geo.shape_edge_start[sd + 1]):
+            a = geo.shape_edges[e, 0]
+            c = geo.shape_edges[e, 1]
+            t = closest_on_segment(px, py, pz, bv[a, 0], bv[a, 1], bv[a, 2], bv[c, 0], bv[c, 1], bv[c, 2])
+            qx = bv[a, 0] + t * (bv[c, 0] - bv[a, 0]) - px
+            qy = bv[a, 1] + t * (bv[c, 1] - bv[a, 1]) - py
+            qz = bv[a, 2] + t * (bv[c, 2] - bv[a, 2]) - pz
+            if qx * qx + qy * qy + qz * qz < reach2:
+                if write and f < f_cap:
+                    out_f[0, f] = FEATURE_EDGE
+                    out_f[1, f] = e
+                f += 1
+        for w in range(geo.shape_vert_start[sd], geo.shape_vert_start[sd + 1]):
+            qx, qy, qz = bv[w, 0] - px, bv[w, 1] - py, bv[w, 2] - pz
+            if qx * qx + qy * qy + qz * qz < reach2:
+                if write and f < f_cap:
+                    out_f[0, f] = FEATURE_VERTEX
+                    out_f[1, f] = w
+                f += 1
+        if f > f0:
+            if write and g < g_cap:
+                _write_group(out_g, g, i, j, k_offset + k, side, v, -1, f0, f)
+            g += 1
+    return g, f
+
+
+@njit(cache=True, _nrt=False, inline='always')
+def _to_local(src, dst, geo, pos, rot, wv, local, slot):
+    """Vertices of body src in body dst's frame, into local[slot]."""
+    v0 = geo.vert_start[src]
+    for v in range(v0, geo.vert_start[src + 1]):
+        x, y, z = _to_body(wv[v, 0], wv[v, 1], wv[v, 2], dst, pos, rot)
+        local[slot, v - v0, 0] = x
+        local[slot, v - v0, 1] = y
+        local[slot, v - v0, 2] = z
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def _write_group(out_g, g, i, j, key, side, vertex, other, feat_start, feat_stop):
+    """Group g's identity, into the rows of out_g (GROUP_ROWS)."""
+    out_g[0, g] = i
+    out_g[1, g] = j
+    out_g[2, g] = key
+    out_g[3, g] = side
+    out_g[4, g] = vertex
+    out_g[5, g] = other
+    out_g[6, g] = feat_start
+    out_g[7, g] = feat_stop
+
+
+@njit(cache=True, _nrt=False)
+def pair_groups(i, j, geo, st, skin, local, write, g_cap, f_cap, g, f, out_g, out_f):
+    """Count (write=False) or write the contact groups of the pair (i, j); returns the new (g, f).
+
+    local: scratch (2, max vertices per body, 3) for the vertices of each body in
+    the other's frame.  Groups are written into the rows of out_g (GROUP_ROWS) only below
+    index g_cap, features into those of out_f (FEATURE_ROWS) below f_cap (the counts go
+    on: the caller sees the overflow).  Not inlined: its two callers share one compiled
+    copy (the call costs little beside the work of a pair)."""
+    pos, rot, wv = st.pos, st.rot, st.world_vertices
+    reach = geo.radius[i] + geo.radius[j] + skin
+    vi0 = geo.vert_start[i]
+    vj0 = geo.vert_start[j]
+    nvi = geo.vert_start[i + 1] - vi0
+    nvj = geo.vert_start[j + 1] - vj0
+    nej = geo.edge_start[j + 1] - geo.edge_start[j]
+    _to_local(i, j, geo, pos, rot, wv, local, 0)
+    _to_local(j, i, geo, pos, rot, wv, local, 1)
+    # the vertices of i against j, then those of j against i (one inlined copy)
+    for slot in range(2):
+        src, dst, k_offset, side = (i, j, 0, SIDE_VERTEX_OF_I) if slot == 0 else (j, i, nvi, SIDE_VERTEX_OF_J)
+        g, f = _vertex_groups(src, dst, k_offset, side, i, j, geo, local[slot], reach, write, g_cap, f_cap, g, f,
+                              out_g, out_f)
+    # Edge-edge groups, in j's frame (where j's edges are fixed): an edge of i is
+    # tried only if it comes within reach of j's core box, an edge of j only if it
+    # comes within reach of i's core box (a bit mask when j has at most 64 edges)
+    # and of the edge of i's bounding box.
+    ilx, ily, ilz, ihx, ihy, ihz = _core_box(i, geo)
+    jlx, jly, jlz, jhx, jhy, jhz = _core_box(j, geo)
+    bv = geo.shape_vertices
+    sj0 = geo.shape_vert_start[geo.shape_index[j]] - vj0     # body j's vertex v is shape vertex sj0 + v
+    ej0 = geo.edge_start[j]
+    use_mask = nej <= 64
+    mask = 0
+    if use_mask:
+        for eb in range(ej0, geo.edge_start[j + 1]):
+            u = geo.edges[eb, 0] - vj0
+            w = geo.edges[eb, 1] - vj0
+            if not _boxes_apart(local[1, u, 0], local[1, u, 1], local[1, u, 2],
+                                local[1, w, 0], local[1, w, 1], local[1, w, 2],
+                                ilx, ily, ilz, ihx, ihy, ihz, reach):
+                mask |= 1 << (eb - ej0)
+        if mask == 0:
+            return g, f
+    reach2 = reach * reach
+    for ea in range(geo.edge_start[i], geo.edge_start[i + 1]):
+        u = geo.edges[ea, 0] - vi0
+        w = geo.edges[ea, 1] - vi0
+        ax, ay, az = local[0, u, 0], local[0, u, 1], local[0, u, 2]
+        cx, cy, cz = local[0, w, 0], local[0, w, 1], local[0, w, 2]
+        if _boxes_apart(ax, ay, az, cx, cy, cz, jlx, jly, jlz, jhx, jhy, jhz, reach):
+            continue
+        for eb in range(ej0, geo.edge_start[j + 1]):
+            if use_mask:
+                if (mask >> (eb - ej0)) & 1 == 0:
+                    continue
+            else:
+                u = geo.edges[eb, 0] - vj0
+                w = geo.edges[eb, 1] - vj0
+                if _boxes_apart(local[1, u, 0], local[1, u, 1], local[1, u, 2],
+                                local[1, w, 0], local[1, w, 1], local[1, w, 2],
+                                ilx, ily, ilz, ihx, ihy, ihz, reach):
+                    continue
+            b0 = geo.edges[eb, 0] + sj0
+            b1 = geo.edges[eb, 1] + sj0
+            b0x, b0y, b0z = bv[b0, 0], bv[b0, 1], bv[b0, 2]
+            b1x, b1y, b1z = bv[b1, 0], bv[b1, 1], bv[b1, 2]
+            if _boxes_apart(ax, ay, az, cx, cy, cz, min(b0x, b1x), min(b0y, b1y), min(b0z, b1z),
+                            max(b0x, b1x), max(b0y, b1y), max(b0z, b1z), reach):
+                continue
+            if segment_distance2(ax, ay, az, cx, cy, cz, b0x, b0y, b0z, b1x, b1y, b1z) < reach2:
+                if write and g < g_cap:
+                    _write_group(out_g, g, i, j, nvi + nvj + (ea - geo.edge_start[i]) * nej + (eb - ej0),
+                                 SIDE_EDGE_EDGE, ea, eb, f, f)
+                g += 1
+    return g, f
+
+
+@njit(cache=True, _nrt=False)
+def _groups_chunk(geo, st, skin, pair_i, pair_j, k, local, g_cap_chunk, f_cap_chunk, counts, overflow, sg, sf):
+    """Groups of the pairs of chunk k, written into the chunk's own slice of the scratch
+    sg / sf (g_cap_chunk groups, f_cap_chunk features); counts[0, p], counts[1, p]: the
+    groups and features of pair p; overflow[k] = 1 if they do not fit."""
+    start = k * PAIR_CHUNK
+    stop = min(pair_i.shape[0], start + PAIR_CHUNK)
+    g = k * g_cap_chunk
+    f = k * f_cap_chunk
+    g_end = g + g_cap_chunk
+    f_end = f + f_cap_chunk
+    for p in range(start, stop):
+        g1, f1 = pair_groups(pair_i[p], pair_j[p], geo, st, skin, local, True, g_end, f_end, g, f, sg, sf)
+        counts[0, p] = g1 - g
+        counts[1, p] = f1 - f
+        g = g1
+        f = f1
+    overflow[k] = 1 if (g > g_end or f > f_end) else 0
+
+
+@njit(cache=True, _nrt=False)
+def _place_chunk(geo, st, skin, pair_i, pair_j, k, local, g_cap_chunk, f_cap_chunk, overflow, g_off, f_off, sg, sf,
+                 out_g, out_f):
+    """Chunk k's groups at their final offsets: copied from the scratch, or, if they
+    overflowed it, computed again in place.  sg / out_g: the GROUP_ROWS group fields as
+    rows; sf / out_f: the FEATURE_ROWS feature fields."""
+    start = k * PAIR_CHUNK
+    stop = min(pair_i.shape[0], start + PAIR_CHUNK)
+    if overflow[k] != 0:
+        # (the caps: the output's sizes, which the counts fit; not constants, which Numba
+        # would compile pair_groups again for)
+        for p in range(start, stop):
+            pair_groups(pair_i[p], pair_j[p], geo, st, skin, local, True, out_g.shape[1], out_f.shape[1], g_off[p],
+                        f_off[p], out_g, out_f)
+        return
+    n_g = g_off[stop] - g_off[start]
+    n_f = f_off[stop] - f_off[start]
+    src_g = k * g_cap_chunk
+    src_f = k * f_cap_chunk
+    shift = f_off[start] - src_f
+    for q in range(n_g):
+        for r in range(6):
+            out_g[r, g_off[start] + q] = sg[r, src_g + q]
+        out_g[6, g_off[start] + q] = sg[6, src_g + q] + shift
+        out_g[7, g_off[start] + q] = sg[7, src_g + q] + shift
+    for q in range(n_f):
+        out_f[0, f_off[start] + q] = sf[0, src_f + q]
+        out_f[1, f_off[start] + q] = sf[1, src_f + q]
+
+
+def _make_group_kernels(parallel):
+    @njit(cache=True, parallel=parallel, _nrt=False)
+    def groups_to_scratch(geo, st, skin, pair_i, pair_j, local, g_cap_chunk, f_cap_chunk, counts, overflow, sg, sf):
+        for k in prange(overflow.shape[0]):
+            _groups_chunk(geo, st, skin, pair_i, pair_j, k, local[k], g_cap_chunk, f_cap_chunk, counts, overflow,
+                          sg, sf)
+
+    @njit(cache=True, parallel=parallel, _nrt=False)
+    def place_groups(geo, st, skin, pair_i, pair_j, local, g_cap_chunk, f_cap_chunk, overflow, g_off, f_off, sg, sf,
+                     out_g, out_f):
+        for k in prange(overflow.shape[0]):
+            _place_chunk(geo, st, skin, pair_i, pair_j, k, local[k], g_cap_chunk, f_cap_chunk, overflow, g_off,
+                         f_off, sg, sf, out_g, out_f)
+
+    return groups_to_scratch, place_groups
+
+
+_GROUP_KERNELS = {}
+
+
+def _group_kernels(parallel):
+    if parallel not in _GROUP_KERNELS:
+        _GROUP_KERNELS[parallel] = _make_group_kernels(parallel)
+    return _GROUP_KERNELS[parallel]
+
+
+class GroupWorkspace:
+    """Scratch arrays of build_groups kept between rebuilds, and the per-pair capacity
+    of the scratch, adapted to the last rebuild (more only costs memory; too little
+    only makes the overflowing chunks be computed twice)."""
+
+    def __init__(self):
+        self.groups_per_pair = 8
+        self.features_per_pair = 16
+        self.sg = np.empty((GROUP_ROWS, 0), np.int64)
+        self.sf = np.empty((FEATURE_ROWS, 0), np.int64)
+
+    def scratch(self, n_chunks):
+        g_cap = PAIR_CHUNK * self.groups_per_pair
+        f_cap = PAIR_CHUNK * self.features_per_pair
+        if self.sg.shape[1] < n_chunks * g_cap:
+            self.sg = np.empty((GROUP_ROWS, int(1.25 * n_chunks * g_cap) + g_cap), np.int64)
+        if self.sf.shape[1] < n_chunks * f_cap:
+            self.sf = np.empty((FEATURE_ROWS, int(1.25 * n_chunks * f_cap) + f_cap), np.int64)
+        return g_cap, f_cap, self.sg, self.sf
+
+    def adapt(self, n_pairs, n_groups, n_features):
+        if n_pairs > 0:
+            self.groups_per_pair = max(4, int(math.ceil(1.5 * n_groups / n_pairs)) + 2)
+            self.features_per_pair = max(8, int(math.ceil(1.5 * n_features / n_pairs)) + 4)
+
+
+def build_groups(geo, st, skin, pair_i, pair_j, workspace=None, parallel=True) -> GroupLists:
+    """All contact groups of the listed body pairs, sorted by (i, j, key), at the
+    positions of st (model.State: pos, rot, world_vertices).
+
+    One pass over the pairs writes each chunk's groups into its own slice of a
+    scratch; a second pass copies them to their final offsets (or computes
+    again the rare chunks that did not fit).  The kernels run without
+    reference counting (they allocate nothing); parallel: in threads (False: the serial
+    kernels, the same groups)."""
+    ws = workspace if workspace is not None else GroupWorkspace()
+    npairs = pair_i.shape[0]
+    n_chunks = (npairs + PAIR_CHUNK - 1) // PAIR_CHUNK
+    max_nv = int(np.max(np.diff(geo.vert_start))) if geo.vert_start.shape[0] > 1 else 1
+    local = np.empty((n_chunks, 2, max_nv, 3))
+    counts = np.zeros((2, npairs), np.int64)
+    overflow = np.zeros(n_chunks, np.int64)
+    g_cap, f_cap, sg, sf = ws.scratch(n_chunks)
+    to_scratch, place = _group_kernels(bool(parallel))
+    to_scratch(geo, st, skin, pair_i, pair_j, local, g_cap, f_cap, counts, overflow, sg, sf)
+    g_off = np.zeros(npairs + 1, np.int64)
+    f_off = np.zeros(npairs + 1, np.int64)
+    np.cumsum(counts[0], out=g_off[1:])
+    np.cumsum(counts[1], out=f_off[1:])
+    G = int(g_off[npairs])
+    F = int(f_off[npairs])
+    out_g = np.empty((GROUP_ROWS, G), np.int64)
+    out_f = np.empty((FEATURE_ROWS, F), np.int64)
+    place(geo, st, skin, pair_i, pair_j, local, g_cap, f_cap, overflow, g_off, f_off, sg, sf, out_g, out_f)
+    ws.adapt(npairs, G, F)
+    return GroupLists(*out_g, features=Features(ftype=out_f[0], findex=out_f[1]))
+
+
+@njit(cache=True)
+def pair_blocks(nbody, g_i, g_j, gap_ref, kind):
+    """The groups' (body_i, body_j) blocks (model.Pairs) as arrays: (start, body_i, body_j,
+    gap_ref, touching, body_start, body_pairs).  The groups must be sorted by (i, j, key);
+    body_pairs lists each body's blocks in increasing order, so that a body's groups read
+    block after block come in increasing group order (the fixed summation order)."""
+    G = g_i.shape[0]
+    n = 0
+    for g in range(G):
+        if g == 0 or g_i[g] != g_i[g - 1] or g_j[g] != g_j[g - 1]:
+            n += 1
+    start = np.empty(n + 1, np.int64)
+    body_i = np.empty(n, np.int64)
+    body_j = np.empty(n, np.int64)
+    p = -1
+    for g in range(G):
+        if g == 0 or g_i[g] != g_i[g - 1] or g_j[g] != g_j[g - 1]:
+            p += 1
+            start[p] = g
+            body_i[p] = g_i[g]
+            body_j[p] = g_j[g]
+    start[n] = G
+    block_gap = np.empty(n)
+    touching = np.zeros(n, np.int64)
+    counts = np.zeros(nbody + 1, np.int64)
+    for p in range(n):
+        low = math.inf
+        for g in range(start[p], start[p + 1]):
+            low = min(low, gap_ref[g])
+            if kind[g] != 0:
+                touching[p] += 1
+        block_gap[p] = low
+        counts[body_i[p] + 1] += 1
+        counts[body_j[p] + 1] += 1
+    for b in range(nbody):
+        counts[b + 1] += counts[b]
+    fill = counts[:-1].copy()
+    lists = np.empty(counts[nbody], np.int64)
+    for p in range(n):
+        lists[fill[body_i[p]]] = p
+        fill[body_i[p]] += 1
+        lists[fill[body_j[p]]] = p
+        fill[body_j[p]] += 1
+    return start, body_i, body_j, block_gap, touching, counts, lists
