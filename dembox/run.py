@@ -341,9 +341,20 @@ def run_scenario(scenario, output: Path | str | None = None, *, resume: bool = F
     stop_after_steps: stop (as if interrupted) once this many steps are done;
     used by tests to produce an interrupted run.  reuse_packings: load the state
     saved by a stage's save_state when its key matches (see dembox/stages.py).
-    Notices (reused packings, stages capped by max_duration) go to `stream`
-    (default sys.stderr).
+    Notices (reused packings, stages capped by max_duration, the first run's kernel
+    compilation unless quiet) go to `stream` (default sys.stderr).
     """
+    from contextlib import nullcontext
+
+    from .engine.compile_notice import announce_compilation
+    with nullcontext() if quiet else announce_compilation(stream):
+        return _run_scenario(scenario, output, resume=resume, overwrite=overwrite, quiet=quiet,
+                             allow_unstable_dt=allow_unstable_dt, stop_after_steps=stop_after_steps, model=model,
+                             reuse_packings=reuse_packings, stream=stream)
+
+
+def _run_scenario(scenario, output, *, resume, overwrite, quiet, allow_unstable_dt, stop_after_steps, model,
+                  reuse_packings, stream) -> RunResult:
     from .engine.simulation import Simulation
     from .model import TimeStepError
     session_start = _time.perf_counter()

@@ -98,8 +98,8 @@ def slope_scenario(n: int, seed: int = 1, dt: float | str = "auto", skin: float 
 
 
 def step_phases(sim, n_steps: int) -> dict:
-    """Seconds per body-step of each phase of a step, from the kernels of loop.advance
-    called one by one, with the lists rebuilt (untimed) where the loop would:
+    """Seconds per body-step of each phase of a step, from the kernels of the step loop
+    called one by one (loop.phase_kernels), with the lists rebuilt (untimed) where the loop would:
     motion (drift, kick, displacement check) and contacts (narrow phase: the
     closest candidate feature of every group, and the contact laws; fused in one
     kernel), force sums.  Then the same steps again, untimed, counting what the
@@ -122,33 +122,32 @@ def step_phases(sim, n_steps: int) -> dict:
 
 
 def _replay(sim, n_steps: int, timed: bool):
-    """n_steps steps of loop.advance's kernels called one by one, the lists rebuilt where
+    """n_steps steps of the step loop's kernels called one by one, the lists rebuilt where
     Simulation.advance would rebuild them; timed: the seconds of each phase, else the
     counts (listed_groups, summed over the steps) and the pace of the bodies."""
     from dembox.engine import loop
 
     geo, st, law = sim.model.geometry, sim.state, sim.law
-    par = sim.parallel
+    phases = loop.phase_kernels(sim.parallel, sim.edges)
     nfree = sim.model.nfree
     t = {"motion": 0.0, "contacts": 0.0, "sums": 0.0}
     tally = {}
     pace = {"fastest": 0.0, "mean": 0.0}
+    params = sim.step_params()
     sim._hot_enter()        # the kernels as Simulation.advance runs them (the hot groups' copy)
-    c, hot, f = sim.contacts_, sim.hot, sim.features
+    groups, verlet, scratch = sim.contact_set(), sim.verlet(), sim.scratch()
     for _ in range(n_steps):
         if not timed:
             for k, v in listed_groups(sim).items():
                 tally[k] = tally.get(k, 0) + v
         t0 = time.perf_counter()
-        loop.drift(geo, st, sim.dt, par)
+        phases.drift(geo, st, params)
         t1 = time.perf_counter()
-        loop.evaluate_contacts(geo, law, st, c, hot, f, sim.dt, sim.travel, sim.skip_apart, sim.flags, sim.pairs,
-                               sim.work, par)
+        phases.evaluate_contacts(geo, law, st, groups, verlet, params, scratch)
         t2 = time.perf_counter()
-        loop.accumulate_forces(geo, st, c, hot, sim.pairs, par)
+        phases.accumulate_forces(geo, st, groups)
         t3 = time.perf_counter()
-        loop.kick_and_check(geo, st, sim.model.gravity, sim.dt, sim.flags, sim.ref_pos, sim.ref_quat,
-                            sim.moved, sim.travel, par)
+        phases.kick_and_check(geo, st, verlet, params, scratch)
         t4 = time.perf_counter()
         t["motion"] += (t1 - t0) + (t4 - t3)
         t["contacts"] += t2 - t1
@@ -164,17 +163,16 @@ def _replay(sim, n_steps: int, timed: bool):
             # the windows), so that the groups listed are those of the real loop
             sim._hot_leave()
             sim.rebuild()
-            loop.displacement_since_rebuild(geo, st, sim.ref_pos, sim.ref_quat, sim.dt, sim.moved, sim.travel,
-                                            par)
+            loop.displacement_since_rebuild(geo, st, sim.verlet(), sim.dt)
             sim._hot_enter()
-            c, hot, f = sim.contacts_, sim.hot, sim.features
+            groups, verlet, scratch = sim.contact_set(), sim.verlet(), sim.scratch()
             tally["rebuilds"] = tally.get("rebuilds", 0) + 1
     sim._hot_leave()
     return t if timed else (tally, pace)
 
 
 def listed_groups(sim) -> dict:
-    """What the next contacts kernel will visit (loop._evaluate_range's tests, in numpy,
+    """What the next contacts kernel will visit (loop's evaluate_chunk tests, in numpy,
     outside the timed calls): every pair block (its odometer), the blocks not proven apart
     whole (their summaries), and the groups listed for evaluation, from the dense hot copy
     and from the (spread) group arrays.  The limit is the odometer before this step's

@@ -12,7 +12,7 @@ compares them under the same noise of the host (compare ratios, not absolute
 figures).  Variants:
 
 * `carry`: the engine as it is (a rebuild carries over the gap bounds of the
-  groups it keeps, neighbors.transfer_history);
+  groups it keeps, history.transfer_history);
 * `forget`: every rebuild forgets all gap bounds (the engine before session 7):
   the step after a rebuild evaluates every group; the same results;
 * `cold`: no dense copy of the hot groups (Simulation.use_hot off, the engine before
@@ -83,9 +83,8 @@ def run_variants(sim, ck, variants, steps, rounds):
 
 
 def rebuild_profile(sim):
-    from dembox.engine import neighbors
+    from dembox.engine import broad_phase, groups, history
     from dembox.engine.simulation import uninitialised_contacts
-    from dembox.model import Features
 
     geo, st = sim.model.geometry, sim.state
     n = sim.model.nfree
@@ -102,17 +101,17 @@ def rebuild_profile(sim):
 
     sim.rebuild()
     timed("whole rebuild", sim.rebuild)
-    pi, pj = timed("body pairs", lambda: neighbors.body_pairs(geo, st.pos, st.world_vertices, st.world_normals,
-                                                               sim.skin, sim.active, st.rot))
-    g = timed("contact groups", lambda: neighbors.build_groups(geo, st.pos, st.rot, st.world_vertices, sim.skin,
-                                                                pi, pj, sim.group_workspace))
-    new = timed("new contact arrays", lambda: uninitialised_contacts(g[0].shape[0]))
-    for name, arr in zip(("body_i", "body_j", "key", "side", "vertex", "other", "feat_start", "feat_stop"), g[:8]):
-        getattr(new, name)[:] = arr
-    feats = Features(ftype=g[8], findex=g[9])
+    pi, pj = timed("body pairs", lambda: broad_phase.body_pairs(geo, st.pos, st.world_vertices, st.world_normals,
+                                                                 sim.skin, sim.active, st.rot, parallel=sim.parallel))
+    g = timed("contact groups", lambda: groups.build_groups(geo, st, sim.skin, pi, pj, sim.group_workspace,
+                                                             parallel=sim.parallel))
+    new = timed("new contact arrays", lambda: uninitialised_contacts(g.body_i.shape[0]))
+    for name in g._fields[:-1]:
+        getattr(new, name)[:] = getattr(g, name)
+    feats = g.features
     old = sim.contacts_
     energy = sim.energy_acc.copy()
-    timed("history transfer", lambda: neighbors.transfer_history(old, old.body_i.shape[0], new, sim.law, geo, energy,
+    timed("history transfer", lambda: history.transfer_history(old, old.body_i.shape[0], new, sim.law, geo, energy,
                                                                   sim.features, feats, sim.pairs.start,
                                                                   sim.pairs.travel,
                                                                   np.zeros(new.body_i.shape[0], np.int64),

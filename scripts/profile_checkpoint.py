@@ -75,8 +75,12 @@ def class_costs(sim, reps: int = 7) -> dict:
     docstring).  Apart groups are not timed: once evaluated they get a gap bound and
     are skipped at the next call."""
     from dembox.engine import loop
+    from dembox.engine.records import StepParams
     geo, st, c, f, law = sim.model.geometry, sim.state, sim.contacts_, sim.features, sim.law
     n = sim.model.nfree
+    # the serial contacts kernel, dt 0, skipping on (as before the kernels had variants)
+    phases = loop.phase_kernels(False, sim.edges)
+    params = StepParams(0.0, sim.model.gravity, float(sim.skin), True)
     apart = c.gap_ref > np.repeat(sim.pairs.travel, np.diff(sim.pairs.start)) * (1.0 + 1e-12) + 1e-15
     touching = c.kind != 0
     edge = c.side == 2
@@ -92,8 +96,7 @@ def class_costs(sim, reps: int = 7) -> dict:
             c.gap_ref[:] = np.where(mask, -np.inf, np.inf)
             sim.pairs.gap_ref[:] = np.where(np.add.reduceat(mask, sim.pairs.start[:-1]) > 0, -np.inf, np.inf)
             t0 = time.perf_counter()
-            loop.evaluate_contacts(geo, law, st, c, sim.hot, f, 0.0, sim.travel, True, sim.flags, sim.pairs, sim.work,
-                                   False)
+            phases.evaluate_contacts(geo, law, st, sim.contact_set(), sim.verlet(), params, sim.scratch())
             walls.append(time.perf_counter() - t0)
         wall = statistics.median(walls)
         if name == "none":

@@ -8,10 +8,10 @@ groups carry gap bounds, as in a run), then times, on one thread, the groups a
 step evaluates (those not proven apart), class by class (touching and
 within-reach vertex and edge-edge groups):
 
-* `geometry`: loop.vertex_group_contact / edge_group_contact alone;
+* `geometry`: detection.vertex_group_contact / edge_group_contact alone;
 * `reads`: a loop that only reads the fields an evaluation reads (contact
   record, both bodies' pose and velocities): the cost of reaching them;
-* `full`: loop._evaluate_group, geometry, laws and history writes, as in a step;
+* `full`: the narrow phase then loop._apply_contact (laws and history writes), as in a step;
 
 each three ways:
 
@@ -48,7 +48,7 @@ def kernels():
     from numba import njit
 
     from dembox.engine import loop
-    from dembox.engine.detection import SIDE_EDGE_EDGE
+    from dembox.engine.detection import SIDE_EDGE_EDGE, edge_group_contact, vertex_group_contact
 
     @njit(cache=False, _nrt=False)
     def geometry(geo, st, c, feats, idx):
@@ -56,11 +56,11 @@ def kernels():
         for k in range(idx.shape[0]):
             g = idx[k]
             if c.side[g] == SIDE_EDGE_EDGE:
-                kind, h, px, py, pz, nx, ny, nz, gap, lost = loop.edge_group_contact(
+                kind, h, px, py, pz, nx, ny, nz, gap, lost = edge_group_contact(
                     c, g, geo, st.world_vertices, 1e-9)
             else:
-                kind, h, px, py, pz, nx, ny, nz, gap, lost = loop.vertex_group_contact(
-                    c, feats, g, geo, st.world_vertices, st.world_normals, st.pos, st.rot, 1e-9)
+                kind, h, px, py, pz, nx, ny, nz, gap, lost = vertex_group_contact(
+                    c, feats, g, geo, st.world_vertices, st.pos, st.rot, 1e-9)
             total += h + px
         return total
 
@@ -81,7 +81,15 @@ def kernels():
     @njit(cache=False, _nrt=False)
     def full(geo, law, st, c, feats, dt, travel, flags, idx):
         for k in range(idx.shape[0]):
-            loop._evaluate_group(geo, law, st, c, feats, dt, travel, True, flags, idx[k], 0.0)
+            g = idx[k]
+            bound = loop._relative_step_bound(geo, st, travel, c.body_i[g], c.body_j[g], dt)
+            if c.side[g] == SIDE_EDGE_EDGE:
+                kind, h, px, py, pz, nx, ny, nz, gap, lost = edge_group_contact(c, g, geo, st.world_vertices, bound)
+            else:
+                kind, h, px, py, pz, nx, ny, nz, gap, lost = vertex_group_contact(
+                    c, feats, g, geo, st.world_vertices, st.pos, st.rot, bound)
+            loop._apply_contact(geo, law, st, c, g, dt, True, flags, bound, 0.0, kind, h, px, py, pz, nx, ny, nz,
+                                gap, lost)
 
     return geometry, reads, full
 
@@ -133,7 +141,7 @@ def main(argv=None):
     import numba
 
     from dembox.engine.detection import SIDE_EDGE_EDGE
-    from dembox.engine.neighbors import odometer_limit  # noqa: F401  (the same pad as the step)
+    from dembox.engine.history import odometer_limit  # noqa: F401  (the same pad as the step)
     from profile_checkpoint import load
 
     numba.set_num_threads(1)

@@ -18,7 +18,7 @@ def _locator():
 def test_kernels_are_filed_by_their_place_in_the_package_under_the_sources_hash():
     loc = _locator()
     assert loc.get_suitable_cache_subpath(loop.__file__) == "dembox_engine"
-    found = loc.from_function(loop.advance.py_func, loop.__file__)
+    found = loc.from_function(loop.step_kernels(False, True).advance.py_func, loop.__file__)
     assert found is not None
     assert found.get_cache_path() == os.path.join(os.environ["NUMBA_CACHE_DIR"], "dembox_engine")
     assert os.environ["NUMBA_CACHE_DIR"].endswith(engine._engine_source_hash())

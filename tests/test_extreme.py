@@ -17,7 +17,7 @@ from click.testing import CliRunner
 
 from conftest import BRICK_BRICK, BRICK_SUPPORT, add_pair, base_scenario, floor, scenario, write_scenario
 from dembox.cli import main
-from dembox.engine import neighbors
+from dembox.engine import broad_phase
 from dembox.engine.simulation import EngineError, Simulation
 from dembox.model import build_model
 from dembox.run import RunError, run_scenario
@@ -498,12 +498,12 @@ def test_a_body_kilometres_away_costs_nothing():
     heap = _heap(np.random.default_rng(3), 40, 0.06)
     geo, st = heap.model.geometry, heap.state
     t0 = time.perf_counter()
-    ref = neighbors.body_pairs(geo, st.pos, st.world_vertices, st.world_normals, 0.004, heap.active, st.rot)
+    ref = broad_phase.body_pairs(geo, st.pos, st.world_vertices, st.world_normals, 0.004, heap.active, st.rot)
     t_ref = time.perf_counter() - t0
     st.pos[0] = [5000.0, -3000.0, 2000.0]
     st.pos[1] = [0.0, -1.0e9, 0.0]                 # beyond the key range: wraps
     t0 = time.perf_counter()
-    got = neighbors.body_pairs(geo, st.pos, st.world_vertices, st.world_normals, 0.004, heap.active, st.rot)
+    got = broad_phase.body_pairs(geo, st.pos, st.world_vertices, st.world_normals, 0.004, heap.active, st.rot)
     t_far = time.perf_counter() - t0
     keep = [(i, j) for i, j in zip(*ref) if i > 1 and j > 1]
     assert list(zip(*got)) == keep

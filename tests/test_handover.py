@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from conftest import BRICK_BRICK, BRICK_SUPPORT, add_pair, base_scenario, floor, scenario
-from dembox.engine import loop
+from dembox.engine.contact_law import N_ENERGY_ACC
 from dembox.engine.detection import KIND_EDGE_EDGE, KIND_NONE
 from dembox.engine.simulation import ENERGY_KEYS, Simulation
 from dembox.model import build_model
@@ -174,7 +174,7 @@ def test_checkpoint_without_takeover_terms_restores():
     a, b = runs
     assert np.array_equal(a.state.pos, b.state.pos) and np.array_equal(a.contacts_.fn, b.contacts_.fn)
     assert a.energies() == b.energies()
-    assert b.initial_energy["added"] == 0.0 and b.energy_acc.shape[0] == loop.N_ENERGY_ACC
+    assert b.initial_energy["added"] == 0.0 and b.energy_acc.shape[0] == N_ENERGY_ACC
 
 
 def test_corner_hops_in_an_aligned_column_add_and_remove_the_same_energy():

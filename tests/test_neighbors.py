@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dembox.engine import loop, neighbors
+from dembox.engine import broad_phase, groups, loop
 from dembox.engine.detection import (FEATURE_EDGE, FEATURE_FACE, FEATURE_VERTEX, SIDE_EDGE_EDGE,
                                      SIDE_VERTEX_OF_I)
 from dembox.engine.simulation import Simulation
@@ -148,9 +148,9 @@ def _reference_groups(sim, i, j, reach):
 
 def _built_groups(sim, pair_i, pair_j, workspace=None):
     st = sim.state
-    (g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe, f_type,
-     f_index) = neighbors.build_groups(sim.model.geometry, st.pos, st.rot, st.world_vertices, sim.skin,
-                                       pair_i, pair_j, workspace)
+    lists = groups.build_groups(sim.model.geometry, st, sim.skin, pair_i, pair_j, workspace)
+    g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe = lists[:8]
+    f_type, f_index = lists.features
     geo = sim.model.geometry
     start = {FEATURE_FACE: (geo.face_start, geo.shape_face_start), FEATURE_EDGE: (geo.edge_start, geo.shape_edge_start),
              FEATURE_VERTEX: (geo.vert_start, geo.shape_vert_start)}
@@ -178,9 +178,9 @@ def test_groups_equal_the_brute_force_lists(skin):
     sim = _heap(rng, 24, 0.025)
     sim.skin = skin
     geo = sim.model.geometry
-    pair_i, pair_j = neighbors.body_pairs(geo, sim.state.pos, sim.state.world_vertices,
+    pair_i, pair_j = broad_phase.body_pairs(geo, sim.state.pos, sim.state.world_vertices,
                                           sim.state.world_normals, skin, sim.active)
-    built = _built_groups(sim, pair_i, pair_j, neighbors.GroupWorkspace())
+    built = _built_groups(sim, pair_i, pair_j, groups.GroupWorkspace())
     checked = 0
     for i, j in zip(pair_i.tolist(), pair_j.tolist()):
         reach = geo.radius[i] + geo.radius[j] + skin
@@ -216,7 +216,7 @@ def test_body_pairs_are_the_close_pairs():
     nfree = sim.model.nfree
     skin = 0.004
     st = sim.state
-    pair_i, pair_j = neighbors.body_pairs(geo, st.pos, st.world_vertices, st.world_normals, skin, sim.active,
+    pair_i, pair_j = broad_phase.body_pairs(geo, st.pos, st.world_vertices, st.world_normals, skin, sim.active,
                                           st.rot)
     got = list(zip(pair_i.tolist(), pair_j.tolist()))
     assert got == sorted(got)
@@ -232,7 +232,7 @@ def test_body_pairs_are_the_close_pairs():
     for a, b in dropped:
         assert _cores_distance(sim, a, b) > geo.radius[a] + geo.radius[b] + skin, (a, b)
     # without rotations (no box test) the list is exactly the sphere pairs
-    pi0, pj0 = neighbors.body_pairs(geo, st.pos, st.world_vertices, st.world_normals, skin, sim.active)
+    pi0, pj0 = broad_phase.body_pairs(geo, st.pos, st.world_vertices, st.world_normals, skin, sim.active)
     assert {(a, b) for a, b in zip(pi0.tolist(), pj0.tolist()) if b < nfree} == spheres
     # the floor: every brick whose centre is within reach + r_floor + skin of the plane y = 0
     near_floor = set(np.nonzero(pos[:, 1] < reach[:nfree] + geo.radius[nfree] + skin)[0].tolist())

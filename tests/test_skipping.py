@@ -1,4 +1,4 @@
-"""Apart contact groups are skipped between rebuilds (loop._evaluate_group): the gap
+"""Apart contact groups are skipped between rebuilds (loop._apply_contact): the gap
 bounds are lower bounds of the true feature distances, and skipping changes the cost,
 never the result."""
 from __future__ import annotations
@@ -326,7 +326,7 @@ def _stored_bound_violations(sim):
 
 def test_stored_gap_bounds_hold_through_rebuilds():
     """A heap of 30 bricks falling and piling up (many list rebuilds, the gap bounds of
-    the groups kept carried over each, neighbors.transfer_history): every 250 steps
+    the groups kept carried over each, history.transfer_history): every 250 steps
     from the landing on,
     what is left of each stored gap bound never exceeds the true gap (1e-12 m: the
     rounding of the distances)."""
