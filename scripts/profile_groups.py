@@ -79,17 +79,15 @@ def kernels():
         return total
 
     @njit(cache=False, _nrt=False)
-    def full(geo, law, st, c, feats, dt, travel, flags, idx):
+    def full(geo, law, st, c, feats, step, travel, flags, idx):
         for k in range(idx.shape[0]):
             g = idx[k]
-            bound = loop._relative_step_bound(geo, st, travel, c.body_i[g], c.body_j[g], dt)
+            bound = loop._relative_step_bound(geo, st, travel, c.body_i[g], c.body_j[g], step.dt)
             if c.side[g] == SIDE_EDGE_EDGE:
-                kind, h, px, py, pz, nx, ny, nz, gap, lost = edge_group_contact(c, g, geo, st.world_vertices, bound)
+                hit = edge_group_contact(c, g, geo, st.world_vertices, bound)
             else:
-                kind, h, px, py, pz, nx, ny, nz, gap, lost = vertex_group_contact(
-                    c, feats, g, geo, st.world_vertices, st.pos, st.rot, bound)
-            loop._apply_contact(geo, law, st, c, g, dt, True, flags, bound, 0.0, kind, h, px, py, pz, nx, ny, nz,
-                                gap, lost)
+                hit = vertex_group_contact(c, feats, g, geo, st.world_vertices, st.pos, st.rot, bound)
+            loop._apply_contact(geo, law, st, c, g, step, flags, bound, 0.0, hit)
 
     return geometry, reads, full
 
@@ -162,7 +160,7 @@ def main(argv=None):
     one = np.flatnonzero(touching)[:1].astype(np.int64)
     geometry(geo, st, c, feats, one)
     reads(st, c, one)
-    full(geo, law, st, c, feats, sim.dt, sim.travel, sim.flags, one)
+    full(geo, law, st, c, feats, sim.step_params(), sim.travel, sim.flags, one)
 
     def median_ns(fn, args, count):
         walls = []
@@ -191,7 +189,7 @@ def main(argv=None):
                 elif kernel == "reads":
                     row.append(median_ns(reads, (st, cc, ii), idx.size))
                 else:
-                    row.append(median_ns(full, (geo, law, st, cc, ff, sim.dt, sim.travel, sim.flags, ii), idx.size))
+                    row.append(median_ns(full, (geo, law, st, cc, ff, sim.step_params(), sim.travel, sim.flags, ii), idx.size))
             cells.append(" ".join(f"{x:8.0f}" for x in row))
         print(f"{name:28s} {idx.size / n:8.2f} | " + " | ".join(cells))
 

@@ -11,11 +11,23 @@ support by the distance from its centre to the support's core.  Fixed bodies are
 paired with each other.  A scene with a single free body builds no cells.  The contact
 groups of the pairs found are groups.py's.
 """
+from collections import namedtuple
+
 import numpy as np
 from numba import njit, prange
 
 from .arrays import lower_bound
 from .detection import closest_feature
+
+#: the bodies' world poses: pos (nb, 3), world_vertices, world_normals, rot (nb, 3, 3)
+Poses = namedtuple("Poses", ["pos", "world_vertices", "world_normals", "rot"])
+#: oriented core boxes per shape (body frame): use (False: not tested), centre, half (nshape, 3)
+CoreBoxes = namedtuple("CoreBoxes", ["use", "centre", "half"])
+#: the cell grid of the free bodies: reach (nb,) m, cells (nf, 3), order (the bodies by cell
+#: key), sorted_keys
+CellGrid = namedtuple("CellGrid", ["reach", "cells", "order", "sorted_keys"])
+#: the pairs, counted (write False: counts per body) or written at offsets into pair_i, pair_j
+PairOutput = namedtuple("PairOutput", ["write", "offsets", "counts", "pair_i", "pair_j"])
 
 CELL_BITS = 21
 CELL_OFFSET = 1 << (CELL_BITS - 1)
@@ -30,11 +42,13 @@ def _cell_key(cx, cy, cz):
 
 
 @njit(cache=True, _nrt=False, inline='always')
-def _support_near(i, j, geo, pos, wv, wn, skin, rot, box_c, box_h, use_boxes):
+def _support_near(i, j, geo, poses, boxes, skin):
     """Whether free body i may touch support j: the distance from i's centre to j's core
     below core_radius_i + r_i + r_j + skin.  With use_boxes, a centre farther than that
     from j's oriented core box (a lower bound of the distance to the core) is refused
     before the feature-by-feature distance."""
+    pos, wv, wn, rot = poses
+    use_boxes, box_c, box_h = boxes
     reach = geo.core_radius[i] + geo.radius[i] + geo.radius[j] + skin
     if use_boxes:
         sj = geo.shape_index[j]
@@ -55,11 +69,13 @@ def _support_near(i, j, geo, pos, wv, wn, skin, rot, box_c, box_h, use_boxes):
 
 
 @njit(cache=True, _nrt=False, inline='always')
-def _boxes_separated(i, j, geo, pos, rot, box_c, box_h, margin):
+def _boxes_separated(i, j, geo, poses, boxes, margin):
     """True when the cores of free bodies i and j are certainly more than margin apart:
     the separating-axis test of their oriented core boxes (body-frame bounding boxes of
     the cores, box_c / box_h: centre and half-extents per shape), i's grown by margin
     (which contains every point within margin of it)."""
+    pos, rot = poses.pos, poses.rot
+    box_c, box_h = boxes.centre, boxes.half
     si = geo.shape_index[i]
     sj = geo.shape_index[j]
     ea0, ea1, ea2 = box_h[si, 0] + margin, box_h[si, 1] + margin, box_h[si, 2] + margin
@@ -129,11 +145,14 @@ def _boxes_separated(i, j, geo, pos, rot, box_c, box_h, margin):
 
 
 @njit(cache=True, _nrt=False, inline='always')
-def _free_pairs_of(i, geo, pos, rot, box_c, box_h, use_boxes, reach, skin, cells, order, sorted_keys, write,
-                   base, pair_i, pair_j):
+def _free_pairs_of(i, geo, poses, boxes, grid, skin, out, base):
     """Free partners j > i of body i within reach (27 cells around i; the three cells
     of each (x, y) column have consecutive keys: one search per column): bounding
     spheres closer than r_i + r_j + skin, then (use_boxes) oriented core boxes."""
+    pos = poses.pos
+    use_boxes = boxes.use
+    reach, cells, order, sorted_keys = grid
+    write, pair_i, pair_j = out.write, out.pair_i, out.pair_j
     nfree = sorted_keys.shape[0]
     n = 0
     for dx in range(-1, 2):
@@ -160,7 +179,7 @@ def _free_pairs_of(i, geo, pos, rot, box_c, box_h, use_boxes, reach, skin, cells
                     ddy = pos[i, 1] - pos[j, 1]
                     ddz = pos[i, 2] - pos[j, 2]
                     if ddx * ddx + ddy * ddy + ddz * ddz < r * r:
-                        if use_boxes and _boxes_separated(i, j, geo, pos, rot, box_c, box_h,
+                        if use_boxes and _boxes_separated(i, j, geo, poses, boxes,
                                                           geo.radius[i] + geo.radius[j] + skin):
                             continue
                         if write:
@@ -180,41 +199,38 @@ def _free_pairs_of(i, geo, pos, rot, box_c, box_h, use_boxes, reach, skin, cells
 
 
 @njit(cache=True, _nrt=False)
-def _pairs_range(geo, pos, wv, wn, rot, box_c, box_h, use_boxes, skin, active, reach, cells, order,
-                 sorted_keys, start, stop, write, offsets, counts, pair_i, pair_j):
+def _pairs_range(geo, poses, boxes, grid, skin, active, out, start, stop):
+    """Count (out.write False: into out.counts) or write (at out.offsets) the pairs of the
+    free bodies start..stop-1."""
     nfree = geo.nfree
     nbody = geo.radius.shape[0]
     for i in range(start, stop):
-        base = offsets[i] if write else 0
+        base = out.offsets[i] if out.write else 0
         n = 0
         if active[i] == 0:          # a free body that left the domain: paired with nothing
-            if not write:
-                counts[i] = 0
+            if not out.write:
+                out.counts[i] = 0
             continue
         if nfree > 1:
-            n = _free_pairs_of(i, geo, pos, rot, box_c, box_h, use_boxes, reach, skin, cells, order,
-                               sorted_keys, write, base, pair_i, pair_j)
+            n = _free_pairs_of(i, geo, poses, boxes, grid, skin, out, base)
         for j in range(nfree, nbody):
-            if active[j] != 0 and _support_near(i, j, geo, pos, wv, wn, skin, rot, box_c, box_h, use_boxes):
-                if write:
-                    pair_i[base + n] = i
-                    pair_j[base + n] = j
+            if active[j] != 0 and _support_near(i, j, geo, poses, boxes, skin):
+                if out.write:
+                    out.pair_i[base + n] = i
+                    out.pair_j[base + n] = j
                 n += 1
-        if not write:
-            counts[i] = n
+        if not out.write:
+            out.counts[i] = n
 
 
 def _make_pairs_all(parallel):
     @njit(cache=True, parallel=parallel, _nrt=False)
-    def pairs_all(geo, pos, wv, wn, rot, box_c, box_h, use_boxes, skin, active, reach, cells, order, sorted_keys,
-                  write, offsets, counts, pair_i, pair_j):
-        """Count (write False) or write the pairs of every free body, in chunks of
-        BODY_CHUNK bodies."""
+    def pairs_all(geo, poses, boxes, grid, skin, active, out):
+        """Count or write (out.write) the pairs of every free body, in chunks of BODY_CHUNK
+        bodies."""
         n = geo.nfree
         for k in prange((n + BODY_CHUNK - 1) // BODY_CHUNK):
-            _pairs_range(geo, pos, wv, wn, rot, box_c, box_h, use_boxes, skin, active, reach, cells, order,
-                         sorted_keys, k * BODY_CHUNK, min(n, (k + 1) * BODY_CHUNK), write, offsets, counts,
-                         pair_i, pair_j)
+            _pairs_range(geo, poses, boxes, grid, skin, active, out, k * BODY_CHUNK, min(n, (k + 1) * BODY_CHUNK))
     return pairs_all
 
 
@@ -267,12 +283,14 @@ def body_pairs(geo, pos, wv, wn, skin, active, rot=None, parallel=True):
         box_c, box_h = shape_boxes(geo)
     else:
         rot, box_c, box_h = np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros((0, 3))
-    _pairs_all(parallel)(geo, pos, wv, wn, rot, box_c, box_h, use_boxes, skin, active, reach, cells, order, sorted_keys,
-               False, empty, counts, empty, empty)
+    poses = Poses(pos, wv, wn, rot)
+    boxes = CoreBoxes(use_boxes, box_c, box_h)
+    grid = CellGrid(reach, cells, order, sorted_keys)
+    kernel = _pairs_all(parallel)
+    kernel(geo, poses, boxes, grid, skin, active, PairOutput(False, empty, counts, empty, empty))
     offsets = np.zeros(nfree + 1, np.int64)
     np.cumsum(counts, out=offsets[1:])
     pair_i = np.empty(int(offsets[nfree]), np.int64)
     pair_j = np.empty(int(offsets[nfree]), np.int64)
-    _pairs_all(parallel)(geo, pos, wv, wn, rot, box_c, box_h, use_boxes, skin, active, reach, cells, order, sorted_keys,
-               True, offsets, counts, pair_i, pair_j)
+    kernel(geo, poses, boxes, grid, skin, active, PairOutput(True, offsets, counts, pair_i, pair_j))
     return pair_i, pair_j

@@ -406,14 +406,20 @@ MARGIN_MIN_SIN = 0.05
 
 
 @njit(cache=True, inline="always", _nrt=False)
-def _side_margin(x0x, x0y, x0z, x1x, x1y, x1z, px, py, pz, mx, my, mz, qx, qy, qz, rx, ry, rz,
-                 k_rot, pad):
-    """Part of edge_interior_margin: the endpoints x0, x1 of one edge against the plane
+def _side_margin(x0, x1, p, m, q, r, k_rot, pad):
+    """Part of edge_interior_margin (points and vectors as 3-tuples): the endpoints x0, x1
+    of one edge against the plane
     through the other edge [q, r] with unit normal m.  When both are on one side (the
     closest points cannot be interior to the first edge), the travel D below which
     neither crosses: min over the endpoints of (h - pad) / (1 + k_rot |x - p|), h the
     plane distance and p the point of [q, r] closest to x; 0 when they are on both
     sides or within pad of the plane."""
+    x0x, x0y, x0z = x0
+    x1x, x1y, x1z = x1
+    px, py, pz = p
+    mx, my, mz = m
+    qx, qy, qz = q
+    rx, ry, rz = r
     h0 = (x0x - px) * mx + (x0y - py) * my + (x0z - pz) * mz
     h1 = (x1x - px) * mx + (x1y - py) * my + (x1z - pz) * mz
     if h0 < 0.0 and h1 < 0.0:
@@ -464,12 +470,11 @@ def edge_interior_margin(ea, eb, geo, wv):
     k_rot = 8.0 * w / sin
     pad = 1.0e-9 * (la + lb)
     # the plane through eb and the common normal: unit normal (u - cos v) / sin
-    margin = _side_margin(pax, pay, paz, qax, qay, qaz, pbx, pby, pbz, (ux - cos * vx) / sin,
-                          (uy - cos * vy) / sin, (uz - cos * vz) / sin, pbx, pby, pbz, qbx, qby, qbz,
-                          k_rot, pad)
-    margin = max(margin, _side_margin(pbx, pby, pbz, qbx, qby, qbz, pax, pay, paz, (vx - cos * ux) / sin,
-                                      (vy - cos * uy) / sin, (vz - cos * uz) / sin, pax, pay, paz,
-                                      qax, qay, qaz, k_rot, pad))
+    pa, qa, pb, qb = (pax, pay, paz), (qax, qay, qaz), (pbx, pby, pbz), (qbx, qby, qbz)
+    margin = _side_margin(pa, qa, pb, ((ux - cos * vx) / sin, (uy - cos * vy) / sin, (uz - cos * vz) / sin),
+                          pb, qb, k_rot, pad)
+    margin = max(margin, _side_margin(pb, qb, pa, ((vx - cos * ux) / sin, (vy - cos * uy) / sin,
+                                                   (vz - cos * uz) / sin), pa, qa, k_rot, pad))
     return min(margin, sin / (4.0 * w))
 
 

@@ -364,14 +364,17 @@ def _open_group(c, g, law, geo, hand_back):
 
 
 @njit(cache=True, _nrt=False, inline='always')
-def _apply_contact(geo, law, st, c, g, dt, skip, flags, bound, pair_travel, kind, h, px, py, pz, nx, ny, nz,
-                   gap, lost):
-    """Group g's narrow-phase result (kind, overlap h, point p, normal n, gap, lost)
-    through the contact law: the group's force, history and energies updated in place.
+def _apply_contact(geo, law, st, c, g, step, flags, bound, pair_travel, hit):
+    """Group g's narrow-phase result `hit` (kind, overlap h, point p, normal n, gap, lost:
+    detection.vertex_group_contact) through the contact law: the group's force, history
+    and energies updated in place.
 
     bound: the pair's relative displacement bound of the step (_relative_step_bound):
     it tells hand-overs from approaches and separations; pair_travel: the pair's odometer
     (the gap bound of an apart group is stored against it, _apart_limit)."""
+    kind, h, px, py, pz, nx, ny, nz, gap, lost = hit
+    dt = step.dt
+    skip = step.skip
     if lost:
         flags[c.body_i[g]] = FLAG_LOST      # the same value from any thread
     if kind == KIND_NONE:
@@ -570,13 +573,10 @@ def _make_evaluate_chunk(edges):
             bound = _relative_step_bound(geo, st, travel, src.body_i[g], src.body_j[g], dt)
             useful_gap = bound if skip else math.inf
             if edges and src.side[g] == SIDE_EDGE_EDGE:
-                kind, h, px, py, pz, nx, ny, nz, gap, lost = edge_group_contact(src, g, geo, st.world_vertices,
-                                                                                useful_gap)
+                hit = edge_group_contact(src, g, geo, st.world_vertices, useful_gap)
             else:
-                kind, h, px, py, pz, nx, ny, nz, gap, lost = vertex_group_contact(
-                    src, feats, g, geo, st.world_vertices, st.pos, st.rot, useful_gap)
-            _apply_contact(geo, law, st, src, g, dt, skip, flags, bound, pairs.travel[p], kind, h, px, py, pz,
-                           nx, ny, nz, gap, lost)
+                hit = vertex_group_contact(src, feats, g, geo, st.world_vertices, st.pos, st.rot, useful_gap)
+            _apply_contact(geo, law, st, src, g, step, flags, bound, pairs.travel[p], hit)
         for p in range(start, stop):
             # (the odometers are not changed by the evaluation: the same tests as above)
             if skip and pairs.gap_ref[p] > _apart_limit(pairs, p):
