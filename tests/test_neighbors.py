@@ -14,7 +14,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dembox.engine import broad_phase, groups, loop
+from dembox.engine import broad_phase, loop
+from dembox.engine import groups as group_lists
 from dembox.engine.detection import (FEATURE_EDGE, FEATURE_FACE, FEATURE_VERTEX, SIDE_EDGE_EDGE,
                                      SIDE_VERTEX_OF_I)
 from dembox.engine.simulation import Simulation
@@ -148,7 +149,7 @@ def _reference_groups(sim, i, j, reach):
 
 def _built_groups(sim, pair_i, pair_j, workspace=None):
     st = sim.state
-    lists = groups.build_groups(sim.model.geometry, st, sim.skin, pair_i, pair_j, workspace)
+    lists = group_lists.build_groups(sim.model.geometry, st, sim.skin, pair_i, pair_j, workspace)
     g_i, g_j, g_key, g_side, g_vertex, g_other, g_fs, g_fe = lists[:8]
     f_type, f_index = lists.features
     geo = sim.model.geometry
@@ -180,7 +181,7 @@ def test_groups_equal_the_brute_force_lists(skin):
     geo = sim.model.geometry
     pair_i, pair_j = broad_phase.body_pairs(geo, sim.state.pos, sim.state.world_vertices,
                                           sim.state.world_normals, skin, sim.active)
-    built = _built_groups(sim, pair_i, pair_j, groups.GroupWorkspace())
+    built = _built_groups(sim, pair_i, pair_j, group_lists.GroupWorkspace())
     checked = 0
     for i, j in zip(pair_i.tolist(), pair_j.tolist()):
         reach = geo.radius[i] + geo.radius[j] + skin
