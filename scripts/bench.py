@@ -143,11 +143,12 @@ def _replay(sim, n_steps: int, timed: bool):
         t0 = time.perf_counter()
         phases.drift(geo, st, params)
         t1 = time.perf_counter()
-        phases.evaluate_contacts(geo, law, st, groups, verlet, params, scratch)
+        phases.evaluate_contacts(geo, law, st, groups.contacts, groups.hot, groups.features, groups.pairs, params,
+                                 verlet, scratch)
         t2 = time.perf_counter()
-        phases.accumulate_forces(geo, st, groups)
+        phases.accumulate_forces(geo, st, groups.contacts, groups.hot, groups.pairs)
         t3 = time.perf_counter()
-        phases.kick_and_check(geo, st, verlet, params, scratch)
+        phases.kick_and_check(geo, st, params, verlet, scratch)
         t4 = time.perf_counter()
         t["motion"] += (t1 - t0) + (t4 - t3)
         t["contacts"] += t2 - t1

@@ -96,7 +96,7 @@ def class_costs(sim, reps: int = 7) -> dict:
             c.gap_ref[:] = np.where(mask, -np.inf, np.inf)
             sim.pairs.gap_ref[:] = np.where(np.add.reduceat(mask, sim.pairs.start[:-1]) > 0, -np.inf, np.inf)
             t0 = time.perf_counter()
-            phases.evaluate_contacts(geo, law, st, sim.contact_set(), sim.verlet(), params, sim.scratch())
+            phases.evaluate_contacts(geo, law, st, c, sim.hot, f, sim.pairs, params, sim.verlet(), sim.scratch())
             walls.append(time.perf_counter() - t0)
         wall = statistics.median(walls)
         if name == "none":

@@ -71,6 +71,10 @@ HANDOVER_ABS_PAD = 1.0e-12
 # * Numba's inlining costs compile time that grows faster than the code inlined: each
 #   large inlined function has a single call site (the contact group's evaluation is
 #   one call in _evaluate_chunk, for the groups of c and of the hot copy alike);
+# * a record of records (records.ContactSet) as an argument of a call inside a prange
+#   loop breaks Numba's parallel lowering ("scalar type Contacts given for non scalar
+#   argument"): the kernels unpack it before their loops and the chunk functions take
+#   its flat records;
 # * a constant argument in a call from compiled code (0, False) makes Numba compile the
 #   callee again for that literal value: the chunk functions take the chunk's index k,
 #   a loop variable, never a constant.
@@ -328,12 +332,12 @@ def _accumulate_body(geo, st, c, hot, pairs, b):
 
 
 @njit(cache=True, _nrt=False)
-def _accumulate_chunk(geo, st, groups, k):
+def _accumulate_chunk(geo, st, c, hot, pairs, k):
     """Force and torque on the free bodies of chunk k, summed over each one's groups in
     increasing order (its pair blocks in increasing order, the groups of each in order, a
     hot group at its own index), passing over the blocks with no touching group."""
     for b in range(k * CHUNK, min(geo.nfree, (k + 1) * CHUNK)):
-        _accumulate_body(geo, st, groups.contacts, groups.hot, groups.pairs, b)
+        _accumulate_body(geo, st, c, hot, pairs, b)
 
 
 # ---------------------------------------------------------------- contact groups
@@ -495,7 +499,7 @@ def _make_evaluate_chunk(edges):
     (edges) or without (the edge narrow phase is then not compiled)."""
 
     @njit(cache=True, _nrt=False)
-    def evaluate_chunk(geo, law, st, groups, step, travel, flags, work, k):
+    def evaluate_chunk(geo, law, st, c, hot, feats, pairs, step, verlet, scratch, k):
         """The groups of the pair blocks of chunk k (PAIR_CHUNK blocks).  Two passes: a lean
         loop lists the groups not proven apart in work (from the chunk's first group on),
         then only these go through the (large, inlined) evaluation; one loop with the test
@@ -510,10 +514,9 @@ def _make_evaluate_chunk(edges):
         -1 - s).  A block with hot groups keeps the smallest gap_ref of its other groups
         (pairs.cold_gap): while that proves them apart, only its hot groups are listed (a
         touching pair's block is otherwise listed whole at every step)."""
-        c = groups.contacts
-        hot = groups.hot
-        feats = groups.features
-        pairs = groups.pairs
+        travel = verlet.travel
+        flags = scratch.flags
+        work = scratch.work
         dt = step.dt
         skip = step.skip
         start = k * PAIR_CHUNK
@@ -623,10 +626,103 @@ def _step_status(geo, verlet, flags, skin):
     return STATUS_OK
 
 
-def _make_step_kernels(parallel, edges):
-    """The step loop and the start-up evaluation of one variant (module docstring)."""
+def _make_evaluate_driver(parallel, edges):
+    @njit(cache=True, parallel=parallel, _nrt=False)
+    def evaluate_contacts(geo, law, st, c, hot, feats, pairs, step, verlet, scratch):
+        """Contact geometry and forces of every group not proven apart (Eqs. 1-4),
+        history updated in place, chunk by chunk (_make_evaluate_chunk)."""
+        npc = n_pair_chunks(pairs.body_i.shape[0])
+        if edges:
+            for k in prange(npc):
+                _evaluate_chunk_with_edges(geo, law, st, c, hot, feats, pairs, step, verlet, scratch, k)
+        else:
+            for k in prange(npc):
+                _evaluate_chunk_without_edges(geo, law, st, c, hot, feats, pairs, step, verlet, scratch, k)
+    return evaluate_contacts
+
+
+def _make_body_drivers(parallel):
+    @njit(cache=True, parallel=parallel, _nrt=False)
+    def drift(geo, st, step):
+        """Steps 1-3 of every free body (_drift_chunk)."""
+        nb = n_chunks(geo.nfree)
+        for k in prange(nb):
+            _drift_chunk(geo, st, step.dt, k)
 
     @njit(cache=True, parallel=parallel, _nrt=False)
+    def accumulate_forces(geo, st, c, hot, pairs):
+        """Force and torque on every free body (_accumulate_chunk)."""
+        nb = n_chunks(geo.nfree)
+        for k in prange(nb):
+            _accumulate_chunk(geo, st, c, hot, pairs, k)
+
+    @njit(cache=True, parallel=parallel, _nrt=False)
+    def kick_and_check(geo, st, step, verlet, scratch):
+        """Step 5, the displacement bounds and the odometers (_kick_check_chunk)."""
+        nb = n_chunks(geo.nfree)
+        for k in prange(nb):
+            _kick_check_chunk(geo, st, step, verlet, scratch.flags, k)
+
+    @njit(cache=True, parallel=parallel, _nrt=False)
+    def start_up_kick(geo, st, step, scratch):
+        """Accelerations and angular velocities at t = 0 (_kick_chunk, half=False)."""
+        nb = n_chunks(geo.nfree)
+        for k in prange(nb):
+            _kick_chunk(geo, st, step, False, scratch.flags, k)
+
+    return drift, accumulate_forces, kick_and_check, start_up_kick
+
+
+# The phase drivers of each variant, module-level names that the step loops below call
+# (a kernel made by a factory must not capture another kernel: Numba's cache key would
+# then change from process to process).  Each loop over chunks is in a driver of its own,
+# whose records are its own arguments: Numba's parallel lowering rebuilds a record
+# passed into a prange loop only from an argument (not from a record's attribute), and
+# not a record of records.
+_evaluate_serial_edges = _make_evaluate_driver(False, True)
+_evaluate_serial_vertices = _make_evaluate_driver(False, False)
+_evaluate_parallel_edges = _make_evaluate_driver(True, True)
+_evaluate_parallel_vertices = _make_evaluate_driver(True, False)
+_drift_serial, _accumulate_serial, _kick_check_serial, _start_up_kick_serial = _make_body_drivers(False)
+_drift_parallel, _accumulate_parallel, _kick_check_parallel, _start_up_kick_parallel = _make_body_drivers(True)
+
+
+def _make_contacts_and_forces(parallel, edges):
+    @njit(cache=True, _nrt=False)
+    def contacts_and_forces(geo, law, st, groups, verlet, step, scratch):
+        """Step 4: the contacts (the evaluate_contacts driver of the variant) and the
+        force sums."""
+        c = groups.contacts
+        hot = groups.hot
+        feats = groups.features
+        pairs = groups.pairs
+        if parallel:
+            if edges:
+                _evaluate_parallel_edges(geo, law, st, c, hot, feats, pairs, step, verlet, scratch)
+            else:
+                _evaluate_parallel_vertices(geo, law, st, c, hot, feats, pairs, step, verlet, scratch)
+            _accumulate_parallel(geo, st, c, hot, pairs)
+        else:
+            if edges:
+                _evaluate_serial_edges(geo, law, st, c, hot, feats, pairs, step, verlet, scratch)
+            else:
+                _evaluate_serial_vertices(geo, law, st, c, hot, feats, pairs, step, verlet, scratch)
+            _accumulate_serial(geo, st, c, hot, pairs)
+    return contacts_and_forces
+
+
+_contacts_serial_edges = _make_contacts_and_forces(False, True)
+_contacts_serial_vertices = _make_contacts_and_forces(False, False)
+_contacts_parallel_edges = _make_contacts_and_forces(True, True)
+_contacts_parallel_vertices = _make_contacts_and_forces(True, False)
+
+
+def _make_step_kernels(parallel, edges):
+    """The step loop and the start-up evaluation of one variant (module docstring): the
+    branches on the constants parallel and edges are pruned before typing, so a
+    variant compiles its own drivers only."""
+
+    @njit(cache=True, _nrt=False)
     def advance(geo, law, st, groups, verlet, step, scratch, n_steps):
         """Run up to n_steps steps; scratch.counts[0] is the step counter.
 
@@ -639,89 +735,56 @@ def _make_step_kernels(parallel, edges):
         verlet.moved must hold displacement_since_rebuild for the state given
         (_kick_check_chunk keeps it up to date from step to step, and the odometers
         verlet.travel).  n_steps = 0 only compiles (or loads) the kernel."""
-        nb = n_chunks(geo.nfree)
-        npc = n_pair_chunks(groups.pairs.body_i.shape[0])
         for s in range(n_steps):
-            for k in prange(nb):
-                _drift_chunk(geo, st, step.dt, k)
-            if edges:
-                for k in prange(npc):
-                    _evaluate_chunk_with_edges(geo, law, st, groups, step, verlet.travel, scratch.flags,
-                                               scratch.work, k)
+            if parallel:
+                _drift_parallel(geo, st, step)
             else:
-                for k in prange(npc):
-                    _evaluate_chunk_without_edges(geo, law, st, groups, step, verlet.travel, scratch.flags,
-                                                  scratch.work, k)
-            for k in prange(nb):
-                _accumulate_chunk(geo, st, groups, k)
-            for k in prange(nb):
-                _kick_check_chunk(geo, st, step, verlet, scratch.flags, k)
+                _drift_serial(geo, st, step)
+            if parallel:
+                if edges:
+                    _contacts_parallel_edges(geo, law, st, groups, verlet, step, scratch)
+                else:
+                    _contacts_parallel_vertices(geo, law, st, groups, verlet, step, scratch)
+            else:
+                if edges:
+                    _contacts_serial_edges(geo, law, st, groups, verlet, step, scratch)
+                else:
+                    _contacts_serial_vertices(geo, law, st, groups, verlet, step, scratch)
+            if parallel:
+                _kick_check_parallel(geo, st, step, verlet, scratch)
+            else:
+                _kick_check_serial(geo, st, step, verlet, scratch)
             scratch.counts[0] += 1
             status = _step_status(geo, verlet, scratch.flags, step.skin)
             if status != STATUS_OK:
                 return status, s + 1
         return STATUS_OK, n_steps
 
-    @njit(cache=True, parallel=parallel, _nrt=False)
+    @njit(cache=True, _nrt=False)
     def initial_forces(geo, law, st, groups, verlet, step, scratch):
         """Contacts, forces and accelerations at t = 0 (step.dt = 0, step.skip False:
         contacts start with no history, every group evaluated)."""
-        nb = n_chunks(geo.nfree)
-        npc = n_pair_chunks(groups.pairs.body_i.shape[0])
-        if edges:
-            for k in prange(npc):
-                _evaluate_chunk_with_edges(geo, law, st, groups, step, verlet.travel, scratch.flags,
-                                           scratch.work, k)
+        if parallel:
+            if edges:
+                _contacts_parallel_edges(geo, law, st, groups, verlet, step, scratch)
+            else:
+                _contacts_parallel_vertices(geo, law, st, groups, verlet, step, scratch)
         else:
-            for k in prange(npc):
-                _evaluate_chunk_without_edges(geo, law, st, groups, step, verlet.travel, scratch.flags,
-                                              scratch.work, k)
-        for k in prange(nb):
-            _accumulate_chunk(geo, st, groups, k)
-        for k in prange(nb):
-            _kick_chunk(geo, st, step, False, scratch.flags, k)
+            if edges:
+                _contacts_serial_edges(geo, law, st, groups, verlet, step, scratch)
+            else:
+                _contacts_serial_vertices(geo, law, st, groups, verlet, step, scratch)
+        if parallel:
+            _start_up_kick_parallel(geo, st, step, scratch)
+        else:
+            _start_up_kick_serial(geo, st, step, scratch)
 
     return advance, initial_forces
-
-
-def _make_phase_kernels(parallel, edges):
-    """The four phases of a step as separate kernels (drift, contacts, force sums, kick and
-    check), for profiling them one by one (scripts/bench.py); the step loop runs the same
-    chunk functions."""
-
-    @njit(cache=True, parallel=parallel, _nrt=False)
-    def drift(geo, st, step):
-        for k in prange(n_chunks(geo.nfree)):
-            _drift_chunk(geo, st, step.dt, k)
-
-    @njit(cache=True, parallel=parallel, _nrt=False)
-    def evaluate_contacts(geo, law, st, groups, verlet, step, scratch):
-        if edges:
-            for k in prange(n_pair_chunks(groups.pairs.body_i.shape[0])):
-                _evaluate_chunk_with_edges(geo, law, st, groups, step, verlet.travel, scratch.flags,
-                                           scratch.work, k)
-        else:
-            for k in prange(n_pair_chunks(groups.pairs.body_i.shape[0])):
-                _evaluate_chunk_without_edges(geo, law, st, groups, step, verlet.travel, scratch.flags,
-                                              scratch.work, k)
-
-    @njit(cache=True, parallel=parallel, _nrt=False)
-    def accumulate_forces(geo, st, groups):
-        for k in prange(n_chunks(geo.nfree)):
-            _accumulate_chunk(geo, st, groups, k)
-
-    @njit(cache=True, parallel=parallel, _nrt=False)
-    def kick_and_check(geo, st, verlet, step, scratch):
-        for k in prange(n_chunks(geo.nfree)):
-            _kick_check_chunk(geo, st, step, verlet, scratch.flags, k)
-
-    return PhaseKernels(drift, evaluate_contacts, accumulate_forces, kick_and_check)
 
 
 PhaseKernels = namedtuple("PhaseKernels", ["drift", "evaluate_contacts", "accumulate_forces", "kick_and_check"])
 StepKernels = namedtuple("StepKernels", ["advance", "initial_forces"])
 _STEP_KERNELS = {}
-_PHASE_KERNELS = {}
 
 
 def step_kernels(parallel: bool, edges: bool) -> StepKernels:
@@ -736,11 +799,15 @@ def step_kernels(parallel: bool, edges: bool) -> StepKernels:
 
 
 def phase_kernels(parallel: bool, edges: bool) -> PhaseKernels:
-    """The phases of a step one by one (_make_phase_kernels), per variant."""
-    key = (bool(parallel), bool(edges))
-    if key not in _PHASE_KERNELS:
-        _PHASE_KERNELS[key] = _make_phase_kernels(*key)
-    return _PHASE_KERNELS[key]
+    """The phases of a step one by one, per variant (the drivers the step loop calls),
+    for profiling them (scripts/bench.py): drift(geo, st, step), evaluate_contacts(geo,
+    law, st, c, hot, features, pairs, step, verlet, scratch), accumulate_forces(geo, st,
+    c, hot, pairs), kick_and_check(geo, st, step, verlet, scratch)."""
+    if parallel:
+        evaluate = _evaluate_parallel_edges if edges else _evaluate_parallel_vertices
+        return PhaseKernels(_drift_parallel, evaluate, _accumulate_parallel, _kick_check_parallel)
+    evaluate = _evaluate_serial_edges if edges else _evaluate_serial_vertices
+    return PhaseKernels(_drift_serial, evaluate, _accumulate_serial, _kick_check_serial)
 
 
 def scene_has_edge_pairs(geo) -> bool:
