@@ -32,6 +32,7 @@ import tomli_w
 from ..scenario import ScenarioError, parse_scenario
 from .errors import InputError, check_keys, describe, require, vector
 from .rigid import quat_to_matrix
+from .tomltext import compact_toml
 
 BLOCK_FORMAT = 1
 
@@ -125,7 +126,6 @@ def block_from_doc(doc: dict, source: str, prefix: str = "") -> Block:
 
 
 def write_block(block: Block, path) -> None:
-    from .kinematics import compact_toml
     Path(path).write_text(compact_toml(tomli_w.dumps(block.as_doc())), encoding="utf-8")
 
 

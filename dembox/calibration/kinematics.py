@@ -8,7 +8,6 @@ block frame into the world frame (the scenario's convention); t = 0 is the impac
 from __future__ import annotations
 
 import math
-import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,6 +18,7 @@ import tomli_w
 from .block import Block, block_from_doc
 from .errors import InputError, check_keys, describe, number, require, vector
 from .rigid import matrix_to_euler_deg, quat_to_matrix
+from .tomltext import compact_toml
 
 KINEMATICS_FORMAT = 1
 KINEMATICS_TYPE = "impact kinematics"
@@ -109,17 +109,6 @@ def _plain(v):
 HEADER = ("# dembox impact kinematics (docs/calibration.md): t = 0 is the impact; SI units;\n"
           "# orientation = quaternion [w, x, y, z], block frame -> world; angular velocities in the world frame;\n"
           "# orientation_deg = [ax, ay, az] with R = Rz(az) Ry(ay) Rx(ax), for reading only.\n")
-
-
-_ARRAY = re.compile(r"\[\n((?:[ \t]+[^\[\]\n{}]+,\n)+)\]")
-
-
-def compact_toml(text: str) -> str:
-    """tomli_w's output with every array of plain values on one line: [0.1, 0.2, 0.3]."""
-    def one_line(m):
-        items = [x.strip().rstrip(",") for x in m.group(1).splitlines() if x.strip()]
-        return "[" + ", ".join(items) + "]"
-    return _ARRAY.sub(one_line, text)
 
 
 def write_kinematics(k: Kinematics, path) -> None:
