@@ -32,10 +32,11 @@ def _load(path: str):
 
 def _model(scenario, allow_unstable_dt=None):
     from .model import TimeStepError, build_model
+    from .scenario import ScenarioError
     from .shapes import ShapeError
     try:
         return build_model(scenario, allow_unstable_dt=allow_unstable_dt)
-    except TimeStepError as exc:
+    except (TimeStepError, ScenarioError) as exc:      # ScenarioError: a fill that cannot be placed
         _fail(str(exc))
     except ShapeError as exc:
         _fail(f"{exc.where or 'shapes'}: {exc}")
@@ -94,12 +95,7 @@ def run(scenario, output, resume, overwrite, threads, quiet, allow_unstable_dt):
 def check(scenario, all_bodies):
     """Validate SCENARIO and print what it would run."""
     sc = _load(scenario)
-    model = _model(sc, allow_unstable_dt=True)
-    from .stages import plan_stages
-    try:
-        plan_stages(sc, model, allow_unstable_dt=True)     # dt "auto" follows the stiffest stage
-    except ValueError as exc:
-        _fail(str(exc))
+    model = _model(sc, allow_unstable_dt=True)          # dt "auto" follows the stiffest stage
     geo = model.geometry
     ts = model.time_step
     click.echo(f"scenario: {sc.source}  (format {sc.format}, sha256 {sc.canonical_hash[:12]})")
@@ -111,7 +107,7 @@ def check(scenario, all_bodies):
         mat = model.material_names[geo.material[b]]
         s = model.shapes[model.body_shape[b]]
         if b < model.nfree:
-            fill = sc.bodies[b].fill
+            fill = model.bodies[b].fill
             if fill is not None and not all_bodies:
                 k = shown_per_fill.get(fill, 0)
                 shown_per_fill[fill] = k + 1
@@ -129,7 +125,7 @@ def check(scenario, all_bodies):
             click.echo(f"  [{b}] support {name}: {s.kind}, {mat}, r = {s.radius:g} m (fixed)")
     if sc.fills:
         from .fills import fill_report
-        for line in fill_report(sc):
+        for line in fill_report(sc, model.fills):
             click.echo(line)
     click.echo("contact pairs:")
     for a, b in sc.used_pairs():

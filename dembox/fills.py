@@ -1,7 +1,10 @@
 """Fills: bodies generated inside a container box ([[fills]] in a scenario).
 
-A fill expands into ordinary free bodies when the scenario is read (they are the
-scenario's bodies, listed after the explicit [[bodies]]).  Two kinds:
+A fill becomes ordinary free bodies when the model is built (dembox.model.build_model
+calls :func:`place_fills`; they follow the explicit [[bodies]]).  Reading the
+scenario only checks the [[fills]] tables and resolves each fill's count on its
+lattice (dembox/scenario/fill_lattice.py), so that it never loads Numba; this module
+loads it (dembox/fill_kernels.py) only to place a random fill.  Two kinds:
 
 * ``random``: bodies with uniformly random orientations on a loose lattice that
   starts at the container's ``bottom`` wall and goes on, layer after layer, away
@@ -24,17 +27,27 @@ point of any of its bodies above the bottom wall's inner face.
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from dataclasses import dataclass
 
 import numpy as np
-import dembox.engine  # noqa: F401,E402  (the kernel cache set-up, before any @njit below)
-from numba import njit
 
 from . import shapes as shp
+from .scenario.errors import ScenarioError
+from .scenario.fill_lattice import (  # noqa: F401  (shape_of ... stacking: the fills' geometry, here too)
+    AXIS_LETTERS,
+    FillError,
+    default_gap,
+    input_frame_vertices,
+    min_extent,
+    ordered_lattice,
+    outer_box,
+    random_lattice,
+    shape_of,
+    stacking,
+)
+from .scenario.model import BodySpec, ContainerSpec, FillSpec, ShapeSpec
 from .shapes import quat_to_matrix as _qmat
-from .scenario.model import WALL_FACES, BodySpec, ContainerSpec, FillSpec, ShapeSpec
 
-AXIS_LETTERS = ("x", "y", "z")
 #: candidate orientations drawn per site of a random fill
 _TRIES = 256
 #: 180 degree turns about the body axes (and the identity): each maps a box onto itself
@@ -42,48 +55,19 @@ _FLIPS = (np.diag([1.0, 1.0, 1.0]), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1
           np.diag([-1.0, -1.0, 1.0]))
 
 
-class FillError(Exception):
-    """A fill that cannot be made; key is the fill key at fault ('count', 'spacing', ...)."""
-
-    def __init__(self, key: str, expected: str, found: str):
-        super().__init__(f"{key}: expected {expected}, found {found}")
-        self.key = key
-        self.expected = expected
-        self.found = found
+@dataclass(frozen=True)
+class PlacedFill:
+    """One [[fills]] entry with its bodies made."""
+    spec: FillSpec                    # as read (count and first_body resolved)
+    layout: tuple[int, int, int]      # sites along (stacking axis, cross axis a, b)
+    bodies: tuple[BodySpec, ...]      # its bodies, indices spec.first_body ... + spec.count - 1
 
 
-# --------------------------------------------------------------------------- shapes
-def shape_of(spec: ShapeSpec) -> "shp.Shape":
-    """The dembox.shapes Shape of a scenario shape (as the model builds it)."""
-    if spec.type == "box":
-        return shp.box_shape(spec.name, spec.size, spec.radius)
-    if spec.type == "sphere":
-        return shp.sphere_shape(spec.name, spec.radius)
-    faces = None if spec.faces is None else [list(f) for f in spec.faces]
-    return shp.polyhedron_shape(spec.name, np.asarray(spec.vertices, float), faces, spec.radius)
-
-
-def input_frame_vertices(shape) -> np.ndarray:
-    """Core vertices in the frame the user gave them in (box, sphere: the body frame)."""
-    R = shp.quat_to_matrix(shape.frame_rotation)
-    return np.asarray(shape.frame_offset, float) + np.asarray(shape.vertices, float) @ R.T
-
-
-def outer_box(vertices: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
-    """(lo, hi) of the axis-aligned box around the swept body (vertices +- radius)."""
-    v = np.asarray(vertices, float).reshape(-1, 3)
-    return v.min(axis=0) - radius, v.max(axis=0) + radius
-
-
-def min_extent(spec: ShapeSpec) -> float:
-    s = shape_of(spec)
-    lo, hi = outer_box(input_frame_vertices(s), s.radius)
-    return float(np.min(hi - lo))
-
-
-def default_gap(spec: ShapeSpec) -> float:
-    """2 % of the shape's smallest outer extent."""
-    return 0.02 * min_extent(spec)
+@dataclass(frozen=True)
+class Placement:
+    """The free bodies of a scenario once its fills are placed."""
+    bodies: tuple[BodySpec, ...]      # every free body: the [[bodies]], then each fill's, in order
+    fills: tuple[PlacedFill, ...]     # one per [[fills]] entry, in order
 
 
 # --------------------------------------------------------------------------- frames
@@ -91,31 +75,33 @@ def _container_frame(c: ContainerSpec):
     return np.asarray(c.position, float), _qmat(c.orientation)
 
 
-def stacking(c: ContainerSpec, bottom: str):
-    """(h, sign, a, b): stacking axis, direction away from the bottom wall (+1 or -1), cross axes."""
-    axis, side = WALL_FACES[bottom]
-    a, b = [k for k in range(3) if k != axis]
-    return axis, -side, a, b
-
-
-def _axes_matrix(axes) -> np.ndarray:
-    """M with M @ e_k = the container axis holding body axis k (body z flipped if needed)."""
-    M = np.zeros((3, 3))
-    for k, letter in enumerate(axes):
-        M[AXIS_LETTERS.index(letter), k] = 1.0
-    if np.linalg.det(M) < 0:
-        M[:, 2] *= -1.0
-    return M
-
-
 def _quat(R) -> np.ndarray:
     return shp.matrix_to_quat(R)
 
 
 # --------------------------------------------------------------------------- placing
-def place(fill: FillSpec, container: ContainerSpec, shape_spec: ShapeSpec, density: float,
-          first_index: int) -> tuple[FillSpec, list[BodySpec]]:
-    """Resolve the count and layout of `fill` and make its bodies (indices from first_index).
+def place_fills(scenario) -> Placement:
+    """Place the bodies of every fill of the scenario (deterministic: each fill draws from
+    its own seed).  Raises ScenarioError, keyed by the fill, for a fill that cannot be made."""
+    made = tuple(place_fill(scenario, f) for f in scenario.fills)
+    bodies = tuple(scenario.bodies) + tuple(b for pf in made for b in pf.bodies)
+    return Placement(bodies=bodies, fills=made)
+
+
+def place_fill(scenario, fill: FillSpec) -> PlacedFill:
+    """Place the bodies of one fill of the scenario (its indices from fill.first_body).
+    Raises ScenarioError (key fills[i].<key>) for a fill that cannot be made."""
+    try:
+        layout, bodies = place(fill, scenario.containers[fill.container], scenario.shapes[fill.shape],
+                               scenario.materials[fill.material].density)
+    except FillError as e:
+        raise ScenarioError(f"fills[{fill.index}].{e.key}", e.expected, e.found, source=scenario.source) from None
+    return PlacedFill(spec=fill, layout=layout, bodies=tuple(bodies))
+
+
+def place(fill: FillSpec, container: ContainerSpec, shape_spec: ShapeSpec, density: float
+          ) -> tuple[tuple[int, int, int], list[BodySpec]]:
+    """(layout, bodies) of `fill`: its fill.count bodies, indices from fill.first_body.
 
     Raises FillError for a fill that cannot be made."""
     shape = shape_of(shape_spec)
@@ -124,9 +110,10 @@ def place(fill: FillSpec, container: ContainerSpec, shape_spec: ShapeSpec, densi
         layout, sites, rots = _ordered_sites(fill, container, shape, mass)
     else:
         layout, sites, rots = _random_sites(fill, container, shape, mass)
-    fill = replace(fill, count=len(sites), layout=layout, first_body=first_index)
+    if len(sites) != fill.count:
+        raise RuntimeError(f"fill '{fill.name}': {len(sites)} bodies placed, {fill.count} resolved when read")
+    first_index = fill.first_body
     pos0, Rc = _container_frame(container)
-    q_frame = np.asarray(shape.frame_rotation, float)
     bodies = []
     for k, (site, R_user_local, com_offset_local) in enumerate(zip(sites, rots[0], rots[1])):
         R_user = Rc @ R_user_local
@@ -137,55 +124,16 @@ def place(fill: FillSpec, container: ContainerSpec, shape_spec: ShapeSpec, densi
                                position=tuple(float(x) for x in com),  # type: ignore[arg-type]
                                orientation=tuple(float(x) for x in q_user),  # type: ignore[arg-type]
                                fill=fill.index))
-    del q_frame
-    return fill, bodies
-
-
-def _count_from_volume(fill: FillSpec, mass: float) -> int:
-    return max(1, int(round(fill.bulk_density * fill.bulk_volume / mass)))
+    return layout, bodies
 
 
 def _ordered_sites(fill, container, shape, mass):
-    h, sgn, a, b = stacking(container, fill.bottom)
-    L = np.asarray(container.size, float)
-    gap = fill.gap
-    M = _axes_matrix(fill.axes)
-    lo, hi = outer_box(input_frame_vertices(shape), shape.radius)
-    e_in = hi - lo
-    c_in = 0.5 * (lo + hi)
-    e = np.abs(M) @ e_in                       # extent along the container axes
-    counts = {}
-    for ax in (a, b):
-        n = int(math.floor((L[ax] - gap) / (e[ax] + gap) + 1e-9))
-        if n < 1:
-            raise FillError("axes", f"a body that fits across the container '{container.name}' "
-                            f"({AXIS_LETTERS[ax]}: inner {L[ax]:g} m, body {e[ax]:.6g} m + gap {gap:g} m)",
-                            f"axes = {list(fill.axes)}")
-        counts[ax] = n
-    per_layer = counts[a] * counts[b]
-    pitch_h = e[h] + gap
-    capacity = int(math.floor((L[h] - gap) / pitch_h + 1e-9))
-    if fill.count:
-        count, key = fill.count, "count"
-    elif fill.bulk_density is None:
-        layers = max(1, int(round(fill.bulk_volume / (L[a] * L[b] * pitch_h))))
-        count, key = layers * per_layer, "bulk_volume"
-    else:
-        count, key = _count_from_volume(fill, mass), "bulk_density"
-    layers = -(-count // per_layer)
-    if layers > capacity:
-        raise FillError(key, f"at most {capacity * per_layer} bodies ({capacity} layers of "
-                        f"{counts[a]} x {counts[b]} fit in container '{container.name}')",
-                        f"{count} bodies ({layers} layers)")
+    lat = ordered_lattice(fill, container, shape, mass)
+    h, sgn, a, b = lat.h, lat.sgn, lat.a, lat.b
+    L, gap, M, e, c_in = lat.L, fill.gap, lat.M, lat.e, lat.c_in
+    counts, per_layer, pitch_h, pitch = lat.counts, lat.per_layer, lat.pitch_h, lat.pitch
+    count, layers = lat.count, lat.layers
     rng = np.random.default_rng(fill.seed)
-    pitch = {ax: L[ax] / counts[ax] for ax in (a, b)}
-    if fill.jitter > 0.0:
-        # neighbours shifted towards each other keep at least the gap between them
-        room = min(0.5 * (pitch[ax] - e[ax] - gap) for ax in (a, b))
-        if fill.jitter > room:
-            raise FillError("jitter", f"at most {max(room, 0.0):.6g} m (half the room left across the "
-                            f"layers by {counts[a]} x {counts[b]} bodies and the gap {gap:g} m)",
-                            f"{fill.jitter:g}")
     # its own generator, so that a fill without jitter keeps the flips it always had
     shift = np.random.default_rng([fill.seed, 1])
     sites, rots, offs = [], [], []
@@ -207,119 +155,13 @@ def _ordered_sites(fill, container, shape, mass):
     return (layers, counts[a], counts[b]), sites, (rots, offs)
 
 
-@njit(cache=True)
-def _rotation(q, R):
-    """R of the (normalised) quaternion q = [w, x, y, z]."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    s = 2.0 / (w * w + x * x + y * y + z * z)
-    R[0, 0] = 1.0 - s * (y * y + z * z)
-    R[0, 1] = s * (x * y - w * z)
-    R[0, 2] = s * (x * z + w * y)
-    R[1, 0] = s * (x * y + w * z)
-    R[1, 1] = 1.0 - s * (x * x + z * z)
-    R[1, 2] = s * (y * z - w * x)
-    R[2, 0] = s * (x * z - w * y)
-    R[2, 1] = s * (y * z + w * x)
-    R[2, 2] = 1.0 - s * (x * x + y * y)
-
-
-@njit(cache=True)
-def _try_site(site, layer, i, j, cands, grid, centres, rots, half, hg, room, a, b, h, reach, R):
-    """Index of the first candidate orientation (quaternions cands[k]) whose box clears the
-    walls (room: distances to the a-, a+, b-, b+ walls and to the bottom) and the boxes of
-    the bodies already placed at the lattice sites around (grid[layer, i, j] = body index or
-    -1), all boxes of half extents hg; -1 when none does.  R receives the rotation."""
-    C = np.empty((3, 3))
-    AC = np.empty((3, 3))
-    T = np.empty(3)
-    nl, na, nb = grid.shape
-    for k in range(cands.shape[0]):
-        _rotation(cands[k], R)
-        ea = abs(R[a, 0]) * half[0] + abs(R[a, 1]) * half[1] + abs(R[a, 2]) * half[2]
-        eb = abs(R[b, 0]) * half[0] + abs(R[b, 1]) * half[1] + abs(R[b, 2]) * half[2]
-        eh = abs(R[h, 0]) * half[0] + abs(R[h, 1]) * half[1] + abs(R[h, 2]) * half[2]
-        if ea > room[0] or ea > room[1] or eb > room[2] or eb > room[3] or eh > room[4]:
-            continue
-        ok = True
-        for dl in range(-reach, 1):
-            L_ = layer + dl
-            if L_ < 0 or L_ >= nl:
-                continue
-            for di in range(-reach, reach + 1):
-                I_ = i + di
-                if I_ < 0 or I_ >= na:
-                    continue
-                for dj in range(-reach, reach + 1):
-                    J_ = j + dj
-                    if J_ < 0 or J_ >= nb:
-                        continue
-                    m = grid[L_, I_, J_]
-                    if m < 0:
-                        continue
-                    if _boxes_intersect(site, R, centres[m], rots[m], hg, C, AC, T):
-                        ok = False
-                        break
-                if not ok:
-                    break
-            if not ok:
-                break
-        if ok:
-            return k
-    return -1
-
-
-@njit(cache=True)
-def _boxes_intersect(cA, A, cB, B, hh, C, AC, T):
-    """Separating-axis test of two boxes with the same half extents hh (axes as columns);
-    C, AC, T: scratch arrays."""
-    d2 = (cB[0] - cA[0]) ** 2 + (cB[1] - cA[1]) ** 2 + (cB[2] - cA[2]) ** 2
-    if d2 > 4.0 * (hh[0] * hh[0] + hh[1] * hh[1] + hh[2] * hh[2]):
-        return False
-    for i in range(3):
-        T[i] = A[0, i] * (cB[0] - cA[0]) + A[1, i] * (cB[1] - cA[1]) + A[2, i] * (cB[2] - cA[2])
-        for j in range(3):
-            C[i, j] = A[0, i] * B[0, j] + A[1, i] * B[1, j] + A[2, i] * B[2, j]
-            AC[i, j] = abs(C[i, j]) + 1e-12
-    for i in range(3):
-        if abs(T[i]) > hh[i] + hh[0] * AC[i, 0] + hh[1] * AC[i, 1] + hh[2] * AC[i, 2]:
-            return False
-    for j in range(3):
-        t = T[0] * C[0, j] + T[1] * C[1, j] + T[2] * C[2, j]
-        if abs(t) > hh[0] * AC[0, j] + hh[1] * AC[1, j] + hh[2] * AC[2, j] + hh[j]:
-            return False
-    for i in range(3):
-        i1 = (i + 1) % 3
-        i2 = (i + 2) % 3
-        for j in range(3):
-            j1 = (j + 1) % 3
-            j2 = (j + 2) % 3
-            ra = hh[i1] * AC[i2, j] + hh[i2] * AC[i1, j]
-            rb = hh[j1] * AC[i, j2] + hh[j2] * AC[i, j1]
-            if abs(T[i2] * C[i1, j] - T[i1] * C[i2, j]) > ra + rb:
-                return False
-    return True
-
-
 def _random_sites(fill, container, shape, mass):
-    h, sgn, a, b = stacking(container, fill.bottom)
-    L = np.asarray(container.size, float)
-    gap = fill.gap
-    lo, hi = outer_box(shape.vertices, shape.radius)    # principal (body) frame
-    half = 0.5 * (hi - lo)
-    c_body = 0.5 * (lo + hi)
-    diag = 2.0 * float(np.linalg.norm(half))
-    safe = diag + 2.0 * gap                     # no overlap whatever the orientations
-    spacing = fill.spacing if fill.spacing is not None else safe
-    count = fill.count if fill.count else _count_from_volume(fill, mass)
-    n = {}
-    for ax in (a, b):
-        n[ax] = int(math.floor(L[ax] / spacing + 1e-9))
-        if n[ax] < 1:
-            raise FillError("spacing" if fill.spacing is not None else "container",
-                            f"a lattice pitch that fits across container '{container.name}' "
-                            f"({AXIS_LETTERS[ax]}: inner {L[ax]:g} m)", f"{spacing:.6g} m")
-    pitch = {ax: L[ax] / n[ax] for ax in (a, b)}
-    per_layer = n[a] * n[b]
+    from .fill_kernels import try_site
+
+    lat = random_lattice(fill, container, shape, mass)
+    h, sgn, a, b = lat.h, lat.sgn, lat.a, lat.b
+    L, gap, half, c_body, diag, safe = lat.L, fill.gap, lat.half, lat.c_body, lat.diag, lat.safe
+    spacing, n, pitch, per_layer, count = lat.spacing, lat.n, lat.pitch, lat.per_layer, lat.count
     rng = np.random.default_rng(fill.seed)
     checked = spacing < safe
     hg = half + 0.5 * gap                       # boxes kept gap apart
@@ -345,8 +187,8 @@ def _random_sites(fill, container, shape, mass):
         if layer >= grid.shape[0]:
             grid = np.concatenate([grid, np.full_like(grid, -1)])
         cands = rng.normal(size=(_TRIES if checked else 1, 4))
-        k = _try_site(site, layer, i, j, cands, grid, centres, prot, half, hg, room, a, b, h,
-                      reach if checked else -1, R)
+        k = try_site(site, layer, i, j, cands, grid, centres, prot, half, hg, room, a, b, h,
+                     reach if checked else -1, R)
         if k < 0:
             empty += 1
             if empty > 4 * count + 100:
@@ -389,29 +231,45 @@ def pile_measure(fill: FillSpec, container: ContainerSpec, shape, mass_each: flo
             "bulk_density": mass / volume if volume > 0 else float("nan")}
 
 
-def fill_bodies(scenario, fill: FillSpec):
-    return scenario.bodies[fill.first_body: fill.first_body + fill.count]
+def _placed(scenario, fill, placed):
+    """The PlacedFill of `fill` (a FillSpec or a PlacedFill): from `placed` (one per
+    [[fills]] entry, e.g. Model.fills) when given, else placed now."""
+    if isinstance(fill, PlacedFill):
+        return fill
+    if placed is not None:
+        return placed[fill.index]
+    return place_fill(scenario, fill)
 
 
-def measure_scenario_fill(scenario, fill: FillSpec) -> dict:
-    """pile_measure of a fill as placed (from the scenario's bodies)."""
+def measure_scenario_fill(scenario, fill, placed=None) -> dict:
+    """pile_measure of a fill as placed.
+
+    fill: a PlacedFill, or a FillSpec of the scenario, whose bodies are then taken from
+    `placed` (one PlacedFill per [[fills]] entry: Model.fills) or, without it, placed here."""
+    pf = _placed(scenario, fill, placed)
+    fill = pf.spec
     spec = scenario.shapes[fill.shape]
     shape = shape_of(spec)
     mass = scenario.materials[fill.material].density * shape.volume
-    bodies = fill_bodies(scenario, fill)
+    bodies = pf.bodies
     pos = np.array([bd.position for bd in bodies], float).reshape(-1, 3)
     q_user = np.array([bd.orientation for bd in bodies], float).reshape(-1, 4)
     q = shp.quat_multiply(q_user, np.asarray(shape.frame_rotation, float))
     return pile_measure(fill, scenario.containers[fill.container], shape, mass, pos, q)
 
 
-def fill_report(scenario) -> list[str]:
-    """Lines describing every fill (for `dembox check`): layout, mass, bulk density as placed."""
+def fill_report(scenario, placed=None) -> list[str]:
+    """Lines describing every fill (for `dembox check`): layout, mass, bulk density as placed.
+
+    placed: one PlacedFill per [[fills]] entry (Model.fills); without it the fills are placed here."""
+    if placed is None:
+        placed = place_fills(scenario).fills
     lines = []
-    for f in scenario.fills:
-        m = measure_scenario_fill(scenario, f)
+    for pf in placed:
+        f = pf.spec
+        m = measure_scenario_fill(scenario, pf)
         c = scenario.containers[f.container]
-        nh, na, nb = f.layout
+        nh, na, nb = pf.layout
         how = (f"{nh} layers of {na} x {nb}" if f.type == "ordered"
                else f"random orientations on a {nh} x {na} x {nb} lattice, seed {f.seed}")
         target = ""

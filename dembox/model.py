@@ -61,14 +61,34 @@ STATE_FIELDS = ("pos", "quat", "vel", "angvel", "angmom", "acc", "angacc", "forc
 CONTACT_FIELDS = Contacts._fields
 
 
-@dataclass
-class TimeStep:
-    dt: float               # s, the step the run uses
-    critical: float         # s, estimated stability limit of the velocity-Verlet scheme
-    auto: bool              # dt was "auto"
-    safety: float           # fraction of the critical step used by "auto"
-    limiting_body: int      # index of the free body that sets the critical step
+@dataclass(frozen=True)
+class StepLimit:
+    """The critical time step of one contact law of the scene (critical_step)."""
+    critical: float         # s, estimated stability limit of the velocity-Verlet scheme (inf: no contact)
+    limiting_body: int      # index of the free body that sets it (-1: no contact can occur)
     detail: str             # human-readable account of the estimate
+
+
+@dataclass(frozen=True)
+class TimeStep:
+    """The time step of a run, decided once by decide_time_step from the scenario and all
+    its stages (build_model); everyone reads it (Model.time_step), no one changes it."""
+    dt: float               # s, the step the run uses
+    critical: float         # s, estimated stability limit of the velocity-Verlet scheme: for dt = "auto"
+    #                         the smallest of the base law's and the stages' (the one dt follows); for a
+    #                         given dt the base law's (the stages' are checked against dt: exceeded)
+    auto: bool              # dt was "auto"
+    safety: float           # fraction (no unit) of the critical step used by "auto" (simulation.dt_safety)
+    limiting_body: int      # index of the free body that sets the critical step (-1: none)
+    detail: str             # human-readable account of the estimate
+    exceeded: StepLimit | None = None   # a given dt above a critical step: the first one it exceeds (the
+    #                                     base law's, then the stages' in order; detail names the stage);
+    #                                     None: stable (always None for "auto")
+
+    def check(self, allow_unstable: bool) -> None:
+        """Raise TimeStepError for a dt above a critical step, unless unstable steps are allowed."""
+        if self.exceeded is not None and not allow_unstable:
+            raise TimeStepError(self)
 
 
 @dataclass
@@ -82,8 +102,10 @@ class Model:
     material_names: list
     initial: dict           # pos, quat, vel, angvel (nbody arrays)
     gravity: np.ndarray
-    time_step: TimeStep
+    time_step: TimeStep     # decided once (decide_time_step); never changed
     skin: float
+    bodies: tuple = ()      # BodySpec of every free body, in body order: [[bodies]], then the fills' (placed)
+    fills: tuple = ()       # dembox.fills.PlacedFill of every [[fills]] entry (layout and bodies)
 
     @property
     def nfree(self) -> int:
@@ -250,14 +272,22 @@ def _support_shape(sup):
 
 
 def build_model(scenario, *, allow_unstable_dt: bool | None = None) -> Model:
-    """Arrays of the scene.  Raises TimeStepError for a dt above the stable limit."""
+    """Arrays of the scene: the fills placed (dembox.fills.place_fills), the time step decided
+    (decide_time_step).
+
+    Raises ScenarioError for a fill that cannot be made (key fills[i].<key>) and
+    TimeStepError for a dt above the stable limit of the base law or of a stage (unless
+    unstable steps are allowed: allow_unstable_dt, default simulation.allow_unstable_dt)."""
+    from .fills import place_fills
+
+    placement = place_fills(scenario)
     materials = list(scenario.materials)
     mat_index = {m: k for k, m in enumerate(materials)}
     shape_cache = {name: shape_from_spec(spec) for name, spec in scenario.shapes.items()}
 
     body_shapes, names, shape_names, mats, pos, quat, vel, angvel = [], [], [], [], [], [], [], []
     masses, inertias = [], []
-    for b in scenario.bodies:
+    for b in placement.bodies:
         s = shape_cache[b.shape]
         rho = scenario.materials[b.material].density
         body_shapes.append(s)
@@ -313,14 +343,8 @@ def build_model(scenario, *, allow_unstable_dt: bool | None = None) -> Model:
     initial = dict(pos=np.array(pos, float).reshape(nbody, 3), quat=np.array(quat, float).reshape(nbody, 4),
                    vel=np.array(vel, float).reshape(nbody, 3), angvel=np.array(angvel, float).reshape(nbody, 3))
     sim = scenario.simulation
-    time_step = critical_time_step(geometry, law, body_shapes, sim.dt, sim.dt_safety)
-    if time_step.auto:
-        # a whole number of steps per snapshot interval, still within the safe fraction
-        per_snapshot = math.ceil(scenario.output.snapshot_every / time_step.dt - 1e-9)
-        time_step.dt = scenario.output.snapshot_every / per_snapshot
-    allow = sim.allow_unstable_dt if allow_unstable_dt is None else allow_unstable_dt
-    if not time_step.auto and time_step.dt > time_step.critical and not allow:
-        raise TimeStepError(time_step)
+    time_step = decide_time_step(scenario, geometry, law, body_shapes, mat_index)
+    time_step.check(sim.allow_unstable_dt if allow_unstable_dt is None else allow_unstable_dt)
     reach = geometry.core_radius[:nfree] + geometry.radius[:nfree]
     # default skin: 12 % of the smallest circumradius (2.1 mm for the paper's bricks); measured
     # on the 500-brick slope bench while piling, 1 thread: 1.42 us/body-step at 1 mm, 1.11 at
@@ -328,21 +352,89 @@ def build_model(scenario, *, allow_unstable_dt: bool | None = None) -> Model:
     skin = sim.skin if sim.skin is not None else 0.12 * float(np.min(reach))
     return Model(scenario=scenario, geometry=geometry, law=law, shapes=shapes_all, body_names=names,
                  body_shape=shape_names, material_names=materials, initial=initial,
-                 gravity=np.asarray(sim.gravity, float), time_step=time_step, skin=float(skin))
+                 gravity=np.asarray(sim.gravity, float), time_step=time_step, skin=float(skin),
+                 bodies=placement.bodies, fills=placement.fills)
 
 
 class TimeStepError(Exception):
-    """dt above the stability limit of the scheme."""
+    """dt above the stability limit of the scheme (of the base law or of a stage)."""
 
     def __init__(self, ts: TimeStep):
-        self.time_step = ts
+        self.time_step = ts                     # the decided step
+        self.limit = ts.exceeded if ts.exceeded is not None else StepLimit(ts.critical, ts.limiting_body, ts.detail)
         super().__init__(
-            f"simulation.dt: expected at most the critical time step {ts.critical:.3e} s "
-            f"({ts.detail}), found {ts.dt:.3e} s; use dt = \"auto\" "
+            f"simulation.dt: expected at most the critical time step {self.limit.critical:.3e} s "
+            f"({self.limit.detail}), found {ts.dt:.3e} s; use dt = \"auto\" "
             f"(= {ts.safety} x critical) or pass --allow-unstable-dt to run anyway")
 
 
+def _auto_dt(limit: StepLimit, safety: float, snapshot_every: float) -> float:
+    """dt = "auto": the safe fraction of the critical step, lowered to a whole number of
+    steps per snapshot interval."""
+    dt = safety * limit.critical
+    per_snapshot = math.ceil(snapshot_every / dt - 1e-9)
+    return snapshot_every / per_snapshot
+
+
+def decide_time_step(scenario, geometry: Geometry, law: Law, body_shapes, mat_index: dict) -> TimeStep:
+    """The time step of the run, from the base contact law and every stage's.
+
+    dt = "auto": the safe fraction (simulation.dt_safety) of the smallest critical step
+    over the base law and the stages that make kn or kt stiffer, with a whole number of
+    steps per snapshot interval.  A given dt: used as it is; `exceeded` records the first
+    critical step it is above (the base law's, then the stages' in order), which
+    TimeStep.check refuses.  Raises ValueError for "auto" when no contact can occur."""
+    sim = scenario.simulation
+    safety = sim.dt_safety
+    auto = sim.dt is None
+    base = critical_step(geometry, law, body_shapes)
+    if auto and not math.isfinite(base.critical):
+        raise ValueError("dt = \"auto\" needs at least one possible contact; give dt explicitly")
+    # the stages whose law makes the contacts stiffer than the base law (only kn and kt
+    # enter the critical step), in order
+    stage_limits = []
+    for st in scenario.stages:
+        if not st.overridden:
+            continue
+        st_law = build_law(st.interactions, mat_index)
+        if np.array_equal(st_law.kn, law.kn) and np.array_equal(st_law.kt, law.kt):
+            continue
+        lim = critical_step(geometry, st_law, body_shapes)
+        if lim.critical < base.critical:
+            stage_limits.append((st, lim))
+    if auto:
+        chosen, detail = base, base.detail
+        for st, lim in stage_limits:
+            if lim.critical < chosen.critical:           # the first of equal ones
+                chosen, detail = lim, f"stage '{st.name}': {lim.detail}"
+        return TimeStep(dt=_auto_dt(chosen, safety, scenario.output.snapshot_every), critical=chosen.critical,
+                        auto=True, safety=safety, limiting_body=chosen.limiting_body, detail=detail)
+    dt = float(sim.dt)
+    exceeded = base if dt > base.critical else None
+    for st, lim in stage_limits:
+        if exceeded is None and dt > lim.critical:
+            exceeded = StepLimit(lim.critical, lim.limiting_body, f"stage '{st.name}' ({lim.detail})")
+    return TimeStep(dt=dt, critical=base.critical, auto=False, safety=safety, limiting_body=base.limiting_body,
+                    detail=base.detail, exceeded=exceeded)
+
+
 def critical_time_step(geometry: Geometry, law: Law, body_shapes, dt, safety) -> TimeStep:
+    """The TimeStep of one contact law alone (critical_step): dt given, or None for
+    "auto" (safety x the critical step, not rounded to the snapshots).  Raises ValueError
+    for "auto" when no contact can occur."""
+    lim = critical_step(geometry, law, body_shapes)
+    auto = dt is None
+    if auto:
+        if not math.isfinite(lim.critical):
+            raise ValueError("dt = \"auto\" needs at least one possible contact; give dt explicitly")
+        dt_used = safety * lim.critical
+    else:
+        dt_used = float(dt)
+    return TimeStep(dt=dt_used, critical=lim.critical, auto=auto, safety=safety, limiting_body=lim.limiting_body,
+                    detail=lim.detail)
+
+
+def critical_step(geometry: Geometry, law: Law, body_shapes) -> StepLimit:
     """Stability limit of velocity-Verlet for the stiffest contact oscillation of the scene.
 
     For each free body b the highest angular frequency is bounded by
@@ -416,12 +508,4 @@ def critical_time_step(geometry: Geometry, law: Law, body_shapes, dt, safety) ->
         crit = math.inf
         limiting = -1
         detail = "no contact can occur"
-    auto = dt is None
-    if auto:
-        if not math.isfinite(crit):
-            raise ValueError("dt = \"auto\" needs at least one possible contact; give dt explicitly")
-        dt_used = safety * crit
-    else:
-        dt_used = float(dt)
-    return TimeStep(dt=dt_used, critical=crit, auto=auto, safety=safety, limiting_body=limiting,
-                    detail=detail)
+    return StepLimit(critical=crit, limiting_body=limiting, detail=detail)

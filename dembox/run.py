@@ -346,14 +346,17 @@ def run_scenario(scenario, output: Path | str | None = None, *, resume: bool = F
     """
     from .engine.simulation import Simulation
     from .model import TimeStepError
+    from .scenario import ScenarioError
     session_start = _time.perf_counter()
     path = Path(output if output is not None else scenario.output.file)
-    if model is None:
-        model = build_model(scenario, allow_unstable_dt=allow_unstable_dt)
+    allow = scenario.simulation.allow_unstable_dt if allow_unstable_dt is None else allow_unstable_dt
     try:
-        plan = plan_stages(scenario, model, allow_unstable_dt)
-    except TimeStepError as exc:
+        if model is None:
+            model = build_model(scenario, allow_unstable_dt=allow)
+        model.time_step.check(allow)            # a model built elsewhere: this run's choice
+    except (TimeStepError, ScenarioError) as exc:
         raise RunError(str(exc)) from exc
+    plan = plan_stages(scenario, model)
     sched = Schedule.of(model)
     specs = series_specs(model)
     sim = Simulation(model)
@@ -402,7 +405,7 @@ def run_scenario(scenario, output: Path | str | None = None, *, resume: bool = F
                  "stage_names": _string_list(p.name for p in plan),
                  "stage_reasons": "0 duration, 1 rest, 2 max_duration"}
         attrs.update(runner.attrs())
-        attrs.update(_initial_fill_attrs(scenario))
+        attrs.update(_initial_fill_attrs(scenario, model))
         attrs.update(overlap_attrs)
         if reused is not None:
             attrs["reused_packing"] = reused
@@ -498,7 +501,7 @@ def start_overlaps(scenario, model: Model):
     import io
     from .overlaps import initial_overlaps
     sim = Simulation(model)
-    plan = plan_stages(scenario, model, True)
+    plan = plan_stages(scenario, model)
     StageRunner(scenario, model, sim, plan, Schedule.of(model).snapshot_steps, stream=io.StringIO()).begin_first()
     return initial_overlaps(sim)
 
@@ -541,12 +544,12 @@ def _fill_attr_values(prefix: str, m: dict) -> dict:
             f"{prefix}_count": int(m["count"])}
 
 
-def _initial_fill_attrs(scenario) -> dict:
+def _initial_fill_attrs(scenario, model) -> dict:
     from .fills import measure_scenario_fill
     out = {}
-    for f in scenario.fills:
-        m = measure_scenario_fill(scenario, f)
-        out.update(_fill_attr_values(f"fill_{f.name}_initial", m))
+    for pf in model.fills:
+        m = measure_scenario_fill(scenario, pf)
+        out.update(_fill_attr_values(f"fill_{pf.spec.name}_initial", m))
     return out
 
 

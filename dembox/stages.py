@@ -34,7 +34,7 @@ from . import PHYSICS_VERSION
 import numpy as np
 import tomli_w
 
-from .model import TimeStepError, build_law, critical_time_step
+from .model import build_law
 
 REASONS = ("duration", "rest", "max_duration")
 REASON_CODE = {r: k for k, r in enumerate(REASONS)}
@@ -70,42 +70,16 @@ def _steps(seconds: float, dt: float) -> int:
     return max(1, int(math.ceil(seconds / dt - 1e-9)))
 
 
-def plan_stages(scenario, model, allow_unstable_dt: bool | None = None) -> list[StagePlan]:
-    """The stages of the run, with laws and step counts.
+def plan_stages(scenario, model) -> list[StagePlan]:
+    """The stages of the run, with laws and step counts at the model's time step.
 
-    Checks every stage's contact law against the time step: for dt = "auto" the
-    step is lowered (in model.time_step) to the safe fraction of the smallest
-    critical step of all stages; a given dt above a stage's critical step is
-    refused (TimeStepError) unless unstable steps are allowed."""
+    Reads model.time_step, which build_model decided from every stage's contact law
+    (dembox.model.decide_time_step); changes nothing."""
     mat_index = {m: k for k, m in enumerate(model.material_names)}
-    body_shapes = [model.shapes[name] for name in model.body_shape]
-    ts = model.time_step
-    sim = scenario.simulation
-    allow = sim.allow_unstable_dt if allow_unstable_dt is None else allow_unstable_dt
-    laws = []
+    dt = model.time_step.dt
+    out = []
     for st in scenario.run_stages():
         law = build_law(st.interactions, mat_index) if scenario.stages else model.law
-        laws.append(law)
-        stiffer = st.overridden and (not np.array_equal(law.kn, model.law.kn)
-                                     or not np.array_equal(law.kt, model.law.kt))
-        if scenario.stages and stiffer:
-            # only kn and kt enter the critical step
-            crit = critical_time_step(model.geometry, law, body_shapes, ts.dt, ts.safety)
-            if crit.critical < ts.critical:
-                if ts.auto:
-                    ts.critical = crit.critical
-                    ts.detail = f"stage '{st.name}': {crit.detail}"
-                    ts.limiting_body = crit.limiting_body
-                    dt = ts.safety * crit.critical
-                    per_snapshot = math.ceil(scenario.output.snapshot_every / dt - 1e-9)
-                    ts.dt = scenario.output.snapshot_every / per_snapshot
-                elif ts.dt > crit.critical and not allow:
-                    crit.dt = ts.dt
-                    crit.detail = f"stage '{st.name}' ({crit.detail})"
-                    raise TimeStepError(crit)
-    dt = ts.dt
-    out = []
-    for st, law in zip(scenario.run_stages(), laws):
         rest = st.until == "rest"
         steps = _steps(st.duration if not rest else st.max_duration, dt)
         out.append(StagePlan(spec=st, law=law, gravity=np.asarray(st.gravity, float), steps=steps,

@@ -24,7 +24,7 @@ def test_kernels_are_filed_by_their_place_in_the_package_under_the_sources_hash(
     assert os.environ["NUMBA_CACHE_DIR"].endswith(engine._engine_source_hash())
     # every module with kernels is in the hash, the engine's and the others
     hashed = {p.relative_to(engine._PACKAGE).as_posix() for p, _ in engine._kernel_files()}
-    assert {"engine/loop.py", "engine/detection.py", "fills.py", "analysis/geometry.py"} <= hashed
+    assert {"engine/loop.py", "engine/detection.py", "fill_kernels.py", "analysis/geometry.py"} <= hashed
 
 
 def test_functions_outside_the_package_are_left_to_numba(tmp_path: pathlib.Path):

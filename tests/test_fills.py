@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import copy
 import math
+import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -29,6 +31,15 @@ def box_doc(fill: dict, size=(0.2, 0.1, 0.06), orientation_deg=(0.0, 0.0, 0.0), 
     f.update(fill)
     doc["fills"] = [f]
     return doc
+
+
+def placed(sc):
+    """The free bodies of the scenario with its fills placed (as build_model places them)."""
+    return fills.place_fills(sc).bodies
+
+
+def layout(sc, k=0):
+    return fills.place_fills(sc).fills[k].layout
 
 
 def box_frame(sc, name="box"):
@@ -116,14 +127,14 @@ def test_ordered_fill_counts_positions_and_bulk_density():
     doc = box_doc({"type": "ordered", "count": 50, "bottom": "base", "gap": gap}, size=(0.2, 0.1, 0.06))
     sc = scenario(doc)
     f = sc.fills[0]
-    bodies = sc.bodies
+    bodies = placed(sc)
     assert len(bodies) == 50 == f.count and f.first_body == 0
     assert [b.name for b in bodies[:2]] == ["fill0[0]", "fill0[1]"] and bodies[0].fill == 0
     # base -> stacking along z; rows along x (31 mm + gap) and y (15 mm + gap)
     nx = math.floor((0.2 - gap) / (BRICK[0] + gap))
     ny = math.floor((0.1 - gap) / (BRICK[1] + gap))
     layers = math.ceil(50 / (nx * ny))
-    assert f.layout == (layers, nx, ny)
+    assert layout(sc) == (layers, nx, ny)
     assert_inside(sc, bodies)
     assert no_contacts(sc) == 0
     # the first layer is gap above the base, layers gap apart
@@ -147,8 +158,8 @@ def test_ordered_fill_from_bulk_volume_and_from_bulk_density():
     n_y = math.floor((0.1 - gap) / (BRICK[1] + gap))
     n_z = math.floor((0.06 - gap) / (BRICK[2] + gap))
     layers = round(0.1 * 0.06 * 0.1 / (0.1 * 0.06 * (BRICK[0] + gap)))
-    assert f.layout == (layers, n_y, n_z) and f.count == layers * n_y * n_z
-    assert_inside(sc, sc.bodies)
+    assert layout(sc) == (layers, n_y, n_z) and f.count == layers * n_y * n_z
+    assert_inside(sc, placed(sc))
     mass = 1700.0 * shapes.box_shape("b", BRICK, 0.001).volume
     sc2 = scenario(box_doc(dict(base, bulk_volume=4e-4, bulk_density=1500.0), size=(0.2, 0.1, 0.06)))
     assert sc2.fills[0].count == round(1500.0 * 4e-4 / mass)
@@ -159,17 +170,17 @@ def test_ordered_fill_axes_and_flips():
     sc = scenario(doc)
     p0, Rc, _ = box_frame(sc)
     seen = set()
-    for b in sc.bodies:
+    for b in placed(sc):
         R = Rc.T @ shapes.quat_to_matrix(b.orientation)
         # body x along the container z, y along x, z along y (up to the flips)
         np.testing.assert_allclose(np.abs(R), [[0, 1, 0], [0, 0, 1], [1, 0, 0]], atol=1e-12)
         seen.add(tuple(np.sign(np.diag(R @ np.array([[0, 0, 1], [1, 0, 0], [0, 1, 0]])))))
     assert len(seen) == 4          # the identity and the three 180 degree turns all occur
-    assert_inside(sc, sc.bodies)
+    assert_inside(sc, placed(sc))
     again = scenario(doc)
-    assert again.bodies == sc.bodies                       # deterministic for a seed
+    assert placed(again) == placed(sc)                     # deterministic for a seed
     doc["fills"][0]["seed"] = 6
-    assert scenario(doc).bodies != sc.bodies
+    assert placed(scenario(doc)) != placed(sc)
 
 
 def test_ordered_fill_jitter_shifts_sites_across_the_layers_only():
@@ -182,13 +193,13 @@ def test_ordered_fill_jitter_shifts_sites_across_the_layers_only():
     shifted = scenario(box_doc(dict(base, jitter=jit)))
     p0, Rc, _ = box_frame(plain)
     d = np.array([Rc.T @ (np.asarray(b.position) - np.asarray(a.position))
-                  for a, b in zip(plain.bodies, shifted.bodies)])
+                  for a, b in zip(placed(plain), placed(shifted))])
     assert np.all(np.abs(d[:, :2]) <= jit) and np.all(d[:, 2] == 0.0)          # base: stacking along z
     assert np.std(d[:, 0]) > 0.4 * jit / math.sqrt(3)                           # uniform: std jit / sqrt(3)
-    assert [b.orientation for b in plain.bodies] == [b.orientation for b in shifted.bodies]
-    assert_inside(shifted, shifted.bodies)
+    assert [b.orientation for b in placed(plain)] == [b.orientation for b in placed(shifted)]
+    assert_inside(shifted, placed(shifted))
     assert no_contacts(shifted) == 0
-    assert scenario(box_doc(dict(base, jitter=jit))).bodies == shifted.bodies   # deterministic
+    assert placed(scenario(box_doc(dict(base, jitter=jit)))) == placed(shifted)   # deterministic
     e = refuse(box_doc(dict(base, jitter=5e-3)), "fills[0].jitter", "at most")
     assert "5e-03" in str(e) or "0.005" in str(e)
 
@@ -197,11 +208,11 @@ def test_ordered_bevelled_bricks_keep_the_lattice():
     doc = box_doc({"type": "ordered", "count": 30, "flips": True, "bottom": "base"})
     doc["shapes"]["brick"].update(bevel_deg=2.0, bevel_faces=3)
     sc = scenario(doc)
-    assert_inside(sc, sc.bodies)
+    assert_inside(sc, placed(sc))
     assert no_contacts(sc) == 0
     # each bevelled brick's outer box is the plain brick's box at the lattice site
     plain = scenario(box_doc({"type": "ordered", "count": 30, "bottom": "base"}))
-    for b, p in zip(sc.bodies, plain.bodies):
+    for b, p in zip(placed(sc), placed(plain)):
         v, r = local_vertices(sc, b)
         w, rp = local_vertices(plain, p)
         np.testing.assert_allclose(v.min(axis=0) - r, w.min(axis=0) - rp, atol=1e-12)
@@ -220,14 +231,15 @@ def test_random_fill_is_inside_non_overlapping_and_seeded():
                   walls=("gate", "back", "left", "right", "base"))
     sc = scenario(doc)
     f = sc.fills[0]
-    assert len(sc.bodies) == 60
-    assert_inside(sc, sc.bodies)
+    bodies = placed(sc)
+    assert len(bodies) == 60 == f.count and sc.bodies == ()       # placed when the model is built
+    assert_inside(sc, bodies)
     assert no_contacts(sc) == 0
-    qs = np.array([b.orientation for b in sc.bodies])
+    qs = np.array([b.orientation for b in bodies])
     assert np.std(qs, axis=0).min() > 0.2                   # orientations spread out
-    assert scenario(doc).bodies == sc.bodies
+    assert placed(scenario(doc)) == bodies
     doc["fills"][0]["seed"] = 99
-    assert scenario(doc).bodies != sc.bodies
+    assert placed(scenario(doc)) != bodies
     assert f.seed == 1                                      # simulation.seed by default
 
 
@@ -236,8 +248,8 @@ def test_random_fill_denser_lattice_with_checks_goes_beyond_the_far_face():
     doc = box_doc({"type": "random", "count": 80, "bottom": "gate", "spacing": 0.025}, size=(0.1, 0.1, 0.06),
                   walls=("gate", "left", "right", "base", "lid"))
     sc = scenario(doc)
-    assert len(sc.bodies) == 80
-    assert_inside(sc, sc.bodies, open_face=(0, +1))
+    assert len(placed(sc)) == 80
+    assert_inside(sc, placed(sc), open_face=(0, +1))
     assert no_contacts(sc) == 0
     m = fills.measure_scenario_fill(sc, sc.fills[0])
     assert m["height"] > 0.1                                # taller than the box: a chute would hold it
@@ -247,7 +259,7 @@ def test_random_fill_count_from_bulk_volume_and_density():
     doc = box_doc({"type": "random", "bulk_volume": 1e-3, "bulk_density": 1000.0}, size=(0.2, 0.12, 0.5))
     sc = scenario(doc)
     mass = 1700.0 * shapes.box_shape("b", BRICK, 0.001).volume
-    assert len(sc.bodies) == round(1.0 / mass)
+    assert len(placed(sc)) == sc.fills[0].count == round(1.0 / mass)
 
 
 def test_fill_report_gives_the_bulk_density():
@@ -262,8 +274,9 @@ def test_fills_coexist_with_bodies():
     doc = box_doc({"type": "ordered", "count": 3})
     doc["bodies"] = [{"name": "lone", "shape": "brick", "material": "brick", "position": [1.0, 1.0, 1.0]}]
     sc = scenario(doc)
-    assert [b.name for b in sc.bodies] == ["lone", "fill0[0]", "fill0[1]", "fill0[2]"]
-    assert [b.index for b in sc.bodies] == [0, 1, 2, 3] and sc.fills[0].first_body == 1
+    assert [b.name for b in placed(sc)] == ["lone", "fill0[0]", "fill0[1]", "fill0[2]"]
+    assert [b.index for b in placed(sc)] == [0, 1, 2, 3] and sc.fills[0].first_body == 1
+    assert [b.name for b in sc.bodies] == ["lone"] and sc.free_body_count == 4
 
 
 # ----------------------------------------------------------------------------- bevel
@@ -427,3 +440,93 @@ def test_fill_names_unique():
     d = box_doc({"type": "ordered", "count": 2, "name": "a"})
     d["fills"].append(copy.deepcopy(d["fills"][0]))
     refuse(d, "fills[1].name", "unique")
+
+
+# ----------------------------------------------------------------------------- placed when the model is built
+def test_the_model_holds_the_placed_bodies():
+    """build_model places the fills (Model.bodies, Model.fills); reading only resolves their counts."""
+    from dembox.model import build_model
+
+    doc = box_doc({"type": "random", "count": 12, "bottom": "base"}, size=(0.2, 0.12, 0.5),
+                  walls=("gate", "back", "left", "right", "base"))
+    doc["bodies"] = [{"name": "lone", "shape": "brick", "material": "brick", "position": [1.0, 1.0, 1.0]}]
+    sc = scenario(doc)
+    assert [b.name for b in sc.bodies] == ["lone"]
+    assert (sc.fills[0].count, sc.fills[0].first_body, sc.free_body_count) == (12, 1, 13)
+    model = build_model(sc)
+    assert model.bodies == fills.place_fills(sc).bodies and len(model.bodies) == model.nfree == 13
+    assert model.body_names[:model.nfree] == [b.name for b in model.bodies]
+    (pf,) = model.fills
+    assert pf.spec == sc.fills[0] and pf.bodies == model.bodies[1:]
+    np.testing.assert_array_equal(model.initial["pos"][1:13], [b.position for b in pf.bodies])
+
+
+def test_reading_a_scenario_with_fills_never_imports_numba(tmp_path):
+    """Parsing (a random fill: its placement needs compiled kernels) leaves Numba unloaded;
+    building the model loads it."""
+    import subprocess
+    import sys
+
+    import tomli_w
+
+    doc = box_doc({"type": "random", "count": 20, "spacing": 0.025}, size=(0.1, 0.1, 0.06),
+                  walls=("gate", "left", "right", "base", "lid"))
+    path = tmp_path / "fill.toml"
+    path.write_text(tomli_w.dumps(doc))
+    repo = Path(__file__).resolve().parents[1]
+    code = ("import sys, dembox; from dembox.scenario import load_scenario; "
+            "[load_scenario(p) for p in sys.argv[1:]]; import dembox.fills; "
+            "print(dembox.__file__); print('numba' in sys.modules)")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(repo), os.environ.get("PYTHONPATH", "")]))
+    out = subprocess.run([sys.executable, "-c", code, str(path), str(repo / "scenarios" / "small_random.toml"),
+                          str(repo / "scenarios" / "small_ordered_bevel.toml")],
+                         capture_output=True, text=True, check=True, cwd=repo, env=env)
+    where, loaded = out.stdout.split()
+    assert Path(where).resolve().is_relative_to(repo.resolve()) and loaded == "False", out.stdout + out.stderr
+
+
+def test_a_fill_without_room_is_refused_when_the_model_is_built(tmp_path):
+    """A random fill whose sites all stay empty is only found out by placing it: build_model
+    raises the ScenarioError with the fill's key; `dembox check` and `dembox run` report it
+    (exit status 2) and no run file is made."""
+    from click.testing import CliRunner
+
+    from conftest import write_scenario
+    from dembox.cli import main
+    from dembox.model import build_model
+
+    doc = box_doc({"type": "random", "count": 5, "spacing": 0.004}, size=(0.2, 0.12, 0.5))
+    sc = scenario(doc)                                   # the tables are fine
+    with pytest.raises(ScenarioError) as info:
+        build_model(sc)
+    e = info.value
+    assert e.key == "fills[0].spacing" and "sites stay empty" in e.expected and e.found == "0.004 m"
+    assert e.source == "<test>"
+    out = tmp_path / "never.h5"
+    doc["output"]["file"] = str(out)
+    path = write_scenario(doc, tmp_path / "no_room.toml")
+    for args in (["check", path], ["run", path, "--quiet"]):
+        r = CliRunner().invoke(main, args)
+        assert r.exit_code == 2, r.output
+        assert f"error: {e}" in r.output, r.output
+        assert "Traceback" not in r.output
+    assert not out.exists() and not (tmp_path / "never.h5.tmp").exists()
+
+
+def test_fill_body_names_must_be_free_when_read():
+    d = box_doc({"type": "ordered", "count": 3})
+    d["bodies"] = [{"name": "fill0[2]", "shape": "brick", "material": "brick", "position": [1.0, 1.0, 1.0]}]
+    refuse(d, "fills[0].name", "'fill0[2]' is already used")
+
+
+def test_the_fills_bodies_count_in_the_used_pairs():
+    """A fill of one body needs no pair with its own material; of two, it does, and the
+    refusal names them (their count is known when read, before they are placed)."""
+    d = box_doc({"type": "ordered", "count": 1})
+    d["interactions"] = [i for i in d["interactions"] if i["pair"] != ["brick", "brick"]]
+    assert scenario(d).used_pairs() == [("brick", "forex")]
+    d["fills"][0]["count"] = 2
+    e = refuse(d, "interactions", '["brick", "brick"]')
+    assert "fills[0] body 'fill0[0]' can touch fills[0] body 'fill0[1]'" in str(e)
+    assert scenario(box_doc({"type": "ordered", "count": 2})).used_pairs() == [("brick", "brick"),
+                                                                             ("brick", "forex")]

@@ -417,13 +417,22 @@ def test_a_numeric_dt_above_a_stiffer_stage_is_refused(tmp_path):
         run_scenario(scenario(d), tmp_path / "x.h5", quiet=True)
     assert "stage 'a'" in str(info.value) and not (tmp_path / "x.h5").exists()
     d["simulation"]["dt"] = "auto"          # auto: the stiffest stage sets the step
+    import dataclasses
+
     from dembox.model import build_model
     from dembox.stages import plan_stages
     sc = scenario(d)
     model = build_model(sc)
-    dt0 = model.time_step.dt
-    plan_stages(sc, model)
-    assert model.time_step.dt < dt0 / 5
+    ts = model.time_step
+    soft = copy.deepcopy(d)
+    soft["stages"][0].pop("interactions")
+    dt0 = build_model(scenario(soft)).time_step.dt
+    assert ts.dt < dt0 / 5 and ts.detail.startswith("stage 'a': ")
+    # decided once, from every stage: planning the stages reads it and changes nothing
+    plan = plan_stages(sc, model)
+    assert model.time_step is ts and plan[0].steps == math.ceil(0.01 / ts.dt - 1e-9)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        ts.dt = dt0
 
 
 def test_cli_check_accepts_the_staged_scenarios():

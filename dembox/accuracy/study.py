@@ -121,7 +121,7 @@ def _gravity_free(sc) -> bool:
 
 def auto_measure(sc) -> str:
     """deposit for several bodies or a fill; one body: restitution without gravity, trajectory with it."""
-    if len(sc.bodies) > 1 or sc.fills:
+    if sc.free_body_count > 1 or sc.fills:
         return "deposit"
     return "restitution" if _gravity_free(sc) else "trajectory"
 
@@ -129,9 +129,9 @@ def auto_measure(sc) -> str:
 def analytic_restitution(sc) -> float | None:
     """en2 of the one contact law body 0 can use (with the supports), when it is unique and no stage
     changes it; else None (no analytic value)."""
-    if len(sc.bodies) != 1:
+    if sc.free_body_count != 1:
         return None
-    m = sc.bodies[0].material
+    m = sc.bodies[0].material if sc.bodies else sc.fills[0].material
     pairs = {tuple(sorted((m, s.material))) for s in sc.supports}
     if not pairs:
         return None
@@ -192,20 +192,18 @@ def _check_run(doc: dict, option: str, value, source: str) -> tuple[str, float, 
     """The run's scenario text, dt and critical step; InputError naming the option when it cannot run."""
     from ..model import TimeStepError, build_model
     from ..shapes import ShapeError
-    from ..stages import plan_stages
     text = tomli_w.dumps(doc)
     try:
         sc = parse_scenario(text, source=source)
+        model = build_model(sc)             # also places the fills: ScenarioError for one that cannot be made
     except ScenarioError as exc:
         raise InputError(option, f"values making a valid scenario ({exc.key}: expected {exc.expected})",
                          f"{value:g} ({exc.found})") from None
-    try:
-        model = build_model(sc)
-        plan_stages(sc, model)
     except TimeStepError as exc:
-        ts = exc.time_step
+        lim = exc.limit
         raise InputError(option, f"values giving a stable time step (at most the critical step "
-                                 f"{ts.critical:.4g} s: {ts.detail})", f"{value:g}: dt = {ts.dt:.4g} s") from None
+                                 f"{lim.critical:.4g} s: {lim.detail})", f"{value:g}: dt = {exc.time_step.dt:.4g} s"
+                         ) from None
     except (ShapeError, ValueError) as exc:
         raise InputError(option, "values making a scenario that can run", f"{value:g} ({exc})") from None
     return text, float(model.time_step.dt), float(model.time_step.critical)
@@ -254,9 +252,9 @@ def plan_study(study: str, scenario_path, values_text: str, *, mode: str, measur
     measure = measure or auto_measure(base_sc)
     if measure not in M.MEASURES:
         raise InputError("--measure", "one of " + ", ".join(M.MEASURES), repr(measure))
-    if measure in ("restitution", "trajectory") and len(base_sc.bodies) != 1:
+    if measure in ("restitution", "trajectory") and base_sc.free_body_count != 1:
         raise InputError("--measure", f"a scenario with one free body for the {measure} measure (or "
-                                      "--measure deposit)", f"{len(base_sc.bodies)} free bodies")
+                                      "--measure deposit)", f"{base_sc.free_body_count} free bodies")
     if measure == "trajectory" and not {"velocity", "angular_velocity"} <= set(base_sc.output.fields):
         raise InputError("--measure", "output.fields with velocity and angular_velocity for the trajectory "
                                       "measure", ", ".join(base_sc.output.fields))

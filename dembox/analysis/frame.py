@@ -226,15 +226,18 @@ def _extents(g) -> tuple[float, float, float]:
 
 def _extents_from_scenario(scenario) -> tuple[float, float, float]:
     from ..fills import input_frame_vertices, outer_box, shape_of
-    if not scenario.bodies:
+    # (shape, material) of every free body, in body order: the [[bodies]], then the fills' (not placed)
+    bodies = [(b.shape, b.material) for b in scenario.bodies]
+    bodies += [(f.shape, f.material) for f in scenario.fills for _ in range(f.count)]
+    if not bodies:
         return 0.01, 0.01, 1.0
-    names = [b.shape for b in scenario.bodies]
+    names = [shape for shape, _ in bodies]
     common = max(set(names), key=names.count)
-    body = next(b for b in scenario.bodies if b.shape == common)
+    material = next(m for shape, m in bodies if shape == common)
     s = shape_of(scenario.shapes[common])
     lo, hi = outer_box(input_frame_vertices(s), s.radius)
     ext = hi - lo
-    return float(ext.min()), float(ext.max()), float(scenario.materials[body.material].density * ext.min())
+    return float(ext.min()), float(ext.max()), float(scenario.materials[material].density * ext.min())
 
 
 def surface_indices(settings: Settings, support_names) -> list:

@@ -55,8 +55,8 @@ def synth_impact(scenario_path, *, fps: float = 1000.0, noise: float = 3.0e-4, s
                  point_error: float = 3.0e-4, max_time: float | None = None) -> Synthetic:
     sc, doc = _scenario_doc(scenario_path)
     src = str(scenario_path)
-    if len(sc.bodies) != 1:
-        raise InputError("bodies", "exactly one free body (the impacting block)", f"{len(sc.bodies)} bodies",
+    if sc.free_body_count != 1:
+        raise InputError("bodies", "exactly one free body (the impacting block)", f"{sc.free_body_count} bodies",
                          source=src)
     g = np.asarray(sc.simulation.gravity, float)
     if abs(g[0]) > 0 or abs(g[2]) > 0 or not g[1] < 0:
@@ -79,7 +79,7 @@ def synth_impact(scenario_path, *, fps: float = 1000.0, noise: float = 3.0e-4, s
     sim = Simulation(model)
     sim.initialise()
     steps = int(round(sample / sim.dt))
-    body = sc.bodies[0]
+    body = model.bodies[0]                             # a [[bodies]] entry, or a fill's one body
     shape_table = doc["shapes"][body.shape]
     block = make_block(shape_table, key=f"shapes.{body.shape}", source=src)
     Rf = block.frame                                   # principal -> block

@@ -146,14 +146,17 @@ class StageSpec:
 
 @dataclass(frozen=True)
 class FillSpec:
-    """A [[fills]] entry: bodies generated inside a container (see dembox/fills.py)."""
+    """A [[fills]] entry: bodies generated inside a container (see dembox/fills.py).
+
+    Reading the file resolves its count and the index of its first body; its bodies
+    are placed when the model is built (dembox.fills.place_fills, Model.bodies)."""
     index: int
     name: str
     type: str                         # "random" | "ordered"
     container: str
     shape: str
     material: str
-    count: int                        # bodies made (resolved from count / bulk_volume / bulk_density)
+    count: int                        # bodies it makes (resolved from count / bulk_volume / bulk_density)
     bulk_volume: float | None         # m3, as given
     bulk_density: float | None        # kg/m3, as given
     bottom: str                       # wall the pile rests on (layers grow away from it)
@@ -163,8 +166,7 @@ class FillSpec:
     axes: tuple[str, str, str] = ("x", "y", "z")  # ordered: container axis of each body axis
     flips: bool = False               # ordered: random 180 degree turns about the body axes
     jitter: float = 0.0               # ordered: m, largest random shift of a site across the layers
-    layout: tuple[int, int, int] = (0, 0, 0)       # sites along (stacking axis, cross axis a, b)
-    first_body: int = 0               # index of its first body in Scenario.bodies
+    first_body: int = 0               # index of its first body among the free bodies (Model.bodies)
 
 
 @dataclass(frozen=True)
@@ -202,7 +204,7 @@ class Scenario:
     materials: dict[str, Material]
     interactions: tuple[Interaction, ...]
     shapes: dict[str, ShapeSpec]
-    bodies: tuple[BodySpec, ...]
+    bodies: tuple[BodySpec, ...]              # the [[bodies]]; a fill's are placed by build_model
     supports: tuple[SupportSpec, ...]
     text: str = field(repr=False)
     source: str
@@ -228,39 +230,49 @@ class Scenario:
                           gravity=self.simulation.gravity, interactions=self.interactions,
                           overridden=(), remove=(), save_state=None),)
 
+    @property
+    def free_body_count(self) -> int:
+        """Number of free bodies: the [[bodies]] and those the fills make."""
+        return len(self.bodies) + sum(f.count for f in self.fills)
+
     def used_pairs(self) -> list[tuple[str, str]]:
         """Material pairs that can touch, each written in alphabetical order, sorted.
 
         (m1, m2) for two free bodies of different materials; (m, m) when at
         least two free bodies are of material m; (m, s) for every free-body
         material m and support material s.  Supports never touch each other.
+        The bodies of the fills count (their number is known before they are placed).
         """
-        return sorted({p for p, _ in _used_pairs_with_witness(self.bodies, self.supports)})
+        return sorted({p for p, _ in _used_pairs_with_witness(self.bodies, self.supports, self.fills)})
 
 
-def _used_pairs_with_witness(bodies, supports):
+def _material_witnesses(bodies, fills):
+    """(index, material, who) of the free bodies, in order, as far as the used pairs can tell
+    them apart: every [[bodies]] entry, then the first two bodies of each fill (the others
+    are of the same material and add no pair)."""
+    for b in bodies:
+        yield b.index, b.material, f"bodies[{b.index}]"
+    for f in fills:
+        for k in range(min(f.count, 2)):
+            yield f.first_body + k, f.material, f"fills[{f.index}] body '{f.name}[{k}]'"
+
+
+def _used_pairs_with_witness(bodies, supports, fills=()):
     """Yield (pair_key, (a_first, b_second, reason)) once per used pair, in file order."""
     seen: set[tuple[str, str]] = set()
-    first_of: dict[str, int] = {}
-    for b in bodies:
-        for m, i in list(first_of.items()):
-            key = _pair_key(m, b.material)
+    first_of: dict[str, str] = {}
+    for _, material, who in _material_witnesses(bodies, fills):
+        for m, first in list(first_of.items()):
+            key = _pair_key(m, material)
             if key not in seen:
                 seen.add(key)
-                yield key, (m, b.material, f"{_who(bodies, i)} can touch {_who(bodies, b.index)}")
-        if b.material not in first_of:
-            first_of[b.material] = b.index
+                yield key, (m, material, f"{first} can touch {who}")
+        if material not in first_of:
+            first_of[material] = who
         # (m, m) pairs appear when the second body of material m is seen (loop above).
-    for m, i in first_of.items():
+    for m, first in first_of.items():
         for s in supports:
             key = _pair_key(m, s.material)
             if key not in seen:
                 seen.add(key)
-                yield key, (m, s.material, f"{_who(bodies, i)} can touch supports[{s.index}] '{s.name}'")
-
-
-def _who(bodies, i: int) -> str:
-    b = bodies[i]
-    if b.fill is None:
-        return f"bodies[{i}]"
-    return f"fills[{b.fill}] body '{b.name}'"
+                yield key, (m, s.material, f"{first} can touch supports[{s.index}] '{s.name}'")

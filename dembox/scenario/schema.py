@@ -725,15 +725,18 @@ def _int_at_least(ctx: _Ctx, v: Any, key: str, low: int, what: str) -> int:
 
 
 def _parse_fills(ctx: _Ctx, doc: dict, sim: Simulation, shapes: dict, materials: dict,
-                 containers: dict, supports, bodies) -> tuple[tuple[FillSpec, ...], list[BodySpec]]:
+                 containers: dict, supports, bodies) -> tuple[FillSpec, ...]:
+    """The [[fills]] tables, checked, each with its count resolved on its lattice (a fill
+    that does not fit its container is refused here); the bodies are placed when the model
+    is built (dembox.fills.place_fills)."""
     if "fills" not in doc:
-        return (), []
-    from dembox import fills as _fills
+        return ()
+    from . import fill_lattice
 
     items = _array_of_tables(ctx, doc["fills"], "fills")
     taken = {b.name for b in bodies} | {s.name for s in supports}
     out: list[FillSpec] = []
-    made: list[BodySpec] = []
+    first = len(bodies)
     fill_names: dict[str, int] = {}
     for i, t in enumerate(items):
         p = f"fills[{i}]"
@@ -794,7 +797,7 @@ def _parse_fills(ctx: _Ctx, doc: dict, sim: Simulation, shapes: dict, materials:
         if "seed" in t:
             seed = _int_at_least(ctx, t["seed"], f"{p}.seed", 0, "an integer >= 0")
         gap = (_non_negative(ctx, t["gap"], f"{p}.gap", "a clearance >= 0 in m") if "gap" in t
-               else _fills.default_gap(shapes[shape]))
+               else fill_lattice.default_gap(shapes[shape]))
         spacing = None
         if "spacing" in t:
             spacing = _positive(ctx, t["spacing"], f"{p}.spacing", "a positive lattice pitch in m")
@@ -817,19 +820,20 @@ def _parse_fills(ctx: _Ctx, doc: dict, sim: Simulation, shapes: dict, materials:
         spec = FillSpec(index=i, name=name, type=typ, container=cname, shape=shape, material=material,
                         count=count or 0, bulk_volume=vol, bulk_density=rho, bottom=bottom, seed=seed,
                         gap=gap, spacing=spacing, axes=axes, flips=flips, jitter=jitter)  # type: ignore[arg-type]
-        first = len(bodies) + len(made)
         try:
-            spec, new = _fills.place(spec, container, shapes[shape], materials[material].density, first)
-        except _fills.FillError as e:
+            n = fill_lattice.resolve_count(spec, container, shapes[shape], materials[material].density)
+        except fill_lattice.FillError as e:
             raise ctx.err(f"{p}.{e.key}", e.expected, e.found) from None
-        for b in new:
-            if b.name in taken:
-                raise ctx.err(f"{p}.name", f"a fill name whose body names are free ('{b.name}' is "
+        spec = dataclasses.replace(spec, count=n, first_body=first)
+        body_names = [f"{name}[{k}]" for k in range(n)]          # as dembox.fills names them
+        for b in body_names:
+            if b in taken:
+                raise ctx.err(f"{p}.name", f"a fill name whose body names are free ('{b}' is "
                               "already used)", f"'{name}'")
-        taken.update(b.name for b in new)
+        taken.update(body_names)
         out.append(spec)
-        made.extend(new)
-    return tuple(out), made
+        first += n
+    return tuple(out)
 
 
 # --------------------------------------------------------------------------- stages
@@ -1115,20 +1119,19 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     shapes = _parse_shapes(ctx, doc)
     bodies = _parse_bodies(ctx, doc, shapes, materials)
     supports, containers = _parse_supports(ctx, doc, materials, bodies)
-    fills, made = _parse_fills(ctx, doc, simulation, shapes, materials, containers, supports, bodies)
-    if made:
-        bodies = bodies + tuple(made)
-    if not bodies:
+    fills = _parse_fills(ctx, doc, simulation, shapes, materials, containers, supports, bodies)
+    nfree = len(bodies) + sum(f.count for f in fills)
+    if not nfree:
         raise ctx.err("fills", "at least one body ([[bodies]] or a fill)", "none")
 
     pairs = {it.pair if it.pair[0] <= it.pair[1] else (it.pair[1], it.pair[0])
              for it in interactions}
-    for key, (a, b, reason) in _used_pairs_with_witness(bodies, supports):
+    for key, (a, b, reason) in _used_pairs_with_witness(bodies, supports, fills):
         if key not in pairs:
             raise ctx.err("interactions",
                           f"an entry with pair = {json.dumps([a, b])} ({reason})", "none")
 
-    stages = _parse_stages(ctx, doc, simulation, materials, interactions, supports, len(bodies))
+    stages = _parse_stages(ctx, doc, simulation, materials, interactions, supports, nfree)
     if stages:
         simulation = dataclasses.replace(simulation, duration=sum(st.longest for st in stages))
     analysis = _parse_analysis(ctx, doc, supports, containers, stages)
