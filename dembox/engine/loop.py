@@ -718,9 +718,9 @@ _contacts_parallel_vertices = _make_contacts_and_forces(True, False)
 
 
 def _make_step_kernels(parallel, edges):
-    """The step loop and the start-up evaluation of one variant (module docstring): the
-    branches on the constants parallel and edges are pruned before typing, so a
-    variant compiles its own drivers only."""
+    """The step loop of one variant (module docstring), with the variant's step-4 and
+    start-up kernels: the branches on the constants parallel and edges are pruned before
+    typing, so a variant compiles its own drivers only."""
 
     @njit(cache=True, _nrt=False)
     def advance(geo, law, st, groups, verlet, step, scratch, n_steps):
@@ -760,30 +760,16 @@ def _make_step_kernels(parallel, edges):
                 return status, s + 1
         return STATUS_OK, n_steps
 
-    @njit(cache=True, _nrt=False)
-    def initial_forces(geo, law, st, groups, verlet, step, scratch):
-        """Contacts, forces and accelerations at t = 0 (step.dt = 0, step.skip False:
-        contacts start with no history, every group evaluated)."""
-        if parallel:
-            if edges:
-                _contacts_parallel_edges(geo, law, st, groups, verlet, step, scratch)
-            else:
-                _contacts_parallel_vertices(geo, law, st, groups, verlet, step, scratch)
-        else:
-            if edges:
-                _contacts_serial_edges(geo, law, st, groups, verlet, step, scratch)
-            else:
-                _contacts_serial_vertices(geo, law, st, groups, verlet, step, scratch)
-        if parallel:
-            _start_up_kick_parallel(geo, st, step, scratch)
-        else:
-            _start_up_kick_serial(geo, st, step, scratch)
-
-    return advance, initial_forces
+    contacts = {(False, False): _contacts_serial_vertices, (False, True): _contacts_serial_edges,
+                (True, False): _contacts_parallel_vertices, (True, True): _contacts_parallel_edges}
+    start_up_kick = _start_up_kick_parallel if parallel else _start_up_kick_serial
+    return advance, contacts[(parallel, edges)], start_up_kick
 
 
 PhaseKernels = namedtuple("PhaseKernels", ["drift", "evaluate_contacts", "accumulate_forces", "kick_and_check"])
-StepKernels = namedtuple("StepKernels", ["advance", "initial_forces"])
+#: a variant's kernels: advance (the step loop), contacts_and_forces (step 4 alone) and
+#: start_up_kick (the accelerations at t = 0): the start-up evaluation is the last two
+StepKernels = namedtuple("StepKernels", ["advance", "contacts_and_forces", "start_up_kick"])
 _STEP_KERNELS = {}
 
 
