@@ -2,6 +2,7 @@
 empty or warm kernel cache and list, per compiled function, the time Numba spent on it.
 
     XDG_CACHE_HOME=$(mktemp -d) python scripts/compile_profile.py scenarios/brick_drop.toml
+    XDG_CACHE_HOME=$(mktemp -d) python scripts/compile_profile.py scenarios/small_random.toml --steps 2000
 
 For each function compiled (or loaded from the cache) it prints the inclusive time
 (itself and the functions it compiled on the way) and the exclusive time (the inclusive
@@ -23,6 +24,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("scenario", type=Path)
     ap.add_argument("--top", type=int, default=30, help="rows to print (default 30)")
+    ap.add_argument("--steps", type=int, default=None, help="stop the run after this many steps")
     args = ap.parse_args(argv)
 
     t_start = time.perf_counter()
@@ -53,7 +55,7 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run.h5"
         t_run = time.perf_counter()
-        run_scenario(scenario, out, quiet=True)
+        run_scenario(scenario, out, quiet=True, stop_after_steps=args.steps, reuse_packings=False)
         t_end = time.perf_counter()
 
     total = sum(r[1] for r in rows.values())

@@ -43,5 +43,5 @@ def test_the_hashes_belong_to_this_physics_version():
 @pytest.mark.parametrize("threads", [1, 2])
 @pytest.mark.parametrize("scenario,steps", list(RECORDED))
 def test_final_state_is_bit_identical_to_the_recorded_one(scenario, steps, threads):
-    step, digest = hash_in_subprocess(ROOT / "scenarios" / scenario, threads, steps)
+    digest, step = hash_in_subprocess(ROOT / "scenarios" / scenario, threads, steps)
     assert (step, digest) == RECORDED[(scenario, steps)]
