@@ -128,7 +128,7 @@ def _replay(sim, n_steps: int, timed: bool):
     from dembox.engine import loop
 
     geo, st, law = sim.model.geometry, sim.state, sim.law
-    phases = loop.phase_kernels(sim.parallel, sim.edges)
+    phases = loop.step_kernels(sim.parallel, sim.edges)
     nfree = sim.model.nfree
     t = {"motion": 0.0, "contacts": 0.0, "sums": 0.0}
     tally = {}

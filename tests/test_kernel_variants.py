@@ -35,8 +35,9 @@ sim.advance(300)
 print(json.dumps({
     "parallel": sim.parallel, "edges": sim.edges, "contacts": sim.n_contacts,
     "step_variants": sorted([list(k) for k in loop._STEP_KERNELS]),
-    "rebuild_variants": sorted(set(map(str, list(groups._GROUP_KERNELS) + list(broad_phase._PAIRS_ALL)
-                                       + list(history._TRANSFER)))),
+    # the parallel kernels called from Python (compiled or loaded from the cache when used)
+    "parallel_rebuild_kernels": sum(len(k.signatures) for k in (
+        broad_phase._pairs_parallel, groups._groups_to_scratch, groups._place_groups, history._transfer_parallel)),
 }))
 """
 
@@ -71,7 +72,7 @@ def test_one_body_compiles_no_parallel_variant():
     assert got["contacts"] > 0                      # resting on the floor: the contact kernels ran
     assert not got["parallel"] and got["edges"]
     assert got["step_variants"] == [[False, True]]
-    assert got["rebuild_variants"] == ["False"]
+    assert got["parallel_rebuild_kernels"] == 0
 
 
 def test_spheres_on_a_plate_compile_no_edge_kernel():

@@ -223,24 +223,24 @@ def _pairs_range(geo, poses, boxes, grid, skin, active, out, start, stop):
             out.counts[i] = n
 
 
-def _make_pairs_all(parallel):
-    @njit(cache=True, parallel=parallel, _nrt=False)
-    def pairs_all(geo, poses, boxes, grid, skin, active, out):
-        """Count or write (out.write) the pairs of every free body, in chunks of BODY_CHUNK
-        bodies."""
-        n = geo.nfree
-        for k in prange((n + BODY_CHUNK - 1) // BODY_CHUNK):
-            _pairs_range(geo, poses, boxes, grid, skin, active, out, k * BODY_CHUNK, min(n, (k + 1) * BODY_CHUNK))
-    return pairs_all
+@njit(cache=True, parallel=True, _nrt=False)
+def _pairs_parallel(geo, poses, boxes, grid, skin, active, out):
+    """Count or write (out.write) the pairs of every free body, in chunks of BODY_CHUNK
+    bodies, in threads."""
+    n = geo.nfree
+    for k in prange((n + BODY_CHUNK - 1) // BODY_CHUNK):
+        _pairs_range(geo, poses, boxes, grid, skin, active, out, k * BODY_CHUNK, min(n, (k + 1) * BODY_CHUNK))
 
 
-_PAIRS_ALL = {}
-
-
-def _pairs_all(parallel):
-    if parallel not in _PAIRS_ALL:
-        _PAIRS_ALL[parallel] = _make_pairs_all(parallel)
-    return _PAIRS_ALL[parallel]
+def _pairs_all(geo, poses, boxes, grid, skin, active, out, parallel):
+    """The pairs of every free body: in threads, or (a serial scene: a few chunks) the
+    chunks in turn from here, with no kernel of its own to compile."""
+    if parallel:
+        _pairs_parallel(geo, poses, boxes, grid, skin, active, out)
+        return
+    n = int(geo.nfree)
+    for start in range(0, n, BODY_CHUNK):
+        _pairs_range(geo, poses, boxes, grid, skin, active, out, start, min(n, start + BODY_CHUNK))
 
 
 def shape_boxes(geo):
@@ -286,11 +286,10 @@ def body_pairs(geo, pos, wv, wn, skin, active, rot=None, parallel=True):
     poses = Poses(pos, wv, wn, rot)
     boxes = CoreBoxes(use_boxes, box_c, box_h)
     grid = CellGrid(reach, cells, order, sorted_keys)
-    kernel = _pairs_all(parallel)
-    kernel(geo, poses, boxes, grid, skin, active, PairOutput(False, empty, counts, empty, empty))
+    _pairs_all(geo, poses, boxes, grid, skin, active, PairOutput(False, empty, counts, empty, empty), parallel)
     offsets = np.zeros(nfree + 1, np.int64)
     np.cumsum(counts, out=offsets[1:])
     pair_i = np.empty(int(offsets[nfree]), np.int64)
     pair_j = np.empty(int(offsets[nfree]), np.int64)
-    kernel(geo, poses, boxes, grid, skin, active, PairOutput(True, offsets, counts, pair_i, pair_j))
+    _pairs_all(geo, poses, boxes, grid, skin, active, PairOutput(True, offsets, counts, pair_i, pair_j), parallel)
     return pair_i, pair_j

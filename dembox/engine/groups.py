@@ -283,30 +283,19 @@ def _place_chunk(geo, st, skin, pair_i, pair_j, k, local, g_cap_chunk, f_cap_chu
         out_f[1, f_off[start] + q] = sf[1, src_f + q]
 
 
-def _make_group_kernels(parallel):
-    @njit(cache=True, parallel=parallel, _nrt=False)
-    def groups_to_scratch(geo, st, skin, pair_i, pair_j, local, g_cap_chunk, f_cap_chunk, counts, overflow, sg, sf):
-        for k in prange(overflow.shape[0]):
-            _groups_chunk(geo, st, skin, pair_i, pair_j, k, local[k], g_cap_chunk, f_cap_chunk, counts, overflow,
-                          sg, sf)
-
-    @njit(cache=True, parallel=parallel, _nrt=False)
-    def place_groups(geo, st, skin, pair_i, pair_j, local, g_cap_chunk, f_cap_chunk, overflow, g_off, f_off, sg, sf,
-                     out_g, out_f):
-        for k in prange(overflow.shape[0]):
-            _place_chunk(geo, st, skin, pair_i, pair_j, k, local[k], g_cap_chunk, f_cap_chunk, overflow, g_off,
-                         f_off, sg, sf, out_g, out_f)
-
-    return groups_to_scratch, place_groups
+@njit(cache=True, parallel=True, _nrt=False)
+def _groups_to_scratch(geo, st, skin, pair_i, pair_j, local, g_cap_chunk, f_cap_chunk, counts, overflow, sg, sf):
+    for k in prange(overflow.shape[0]):
+        _groups_chunk(geo, st, skin, pair_i, pair_j, k, local[k], g_cap_chunk, f_cap_chunk, counts, overflow,
+                      sg, sf)
 
 
-_GROUP_KERNELS = {}
-
-
-def _group_kernels(parallel):
-    if parallel not in _GROUP_KERNELS:
-        _GROUP_KERNELS[parallel] = _make_group_kernels(parallel)
-    return _GROUP_KERNELS[parallel]
+@njit(cache=True, parallel=True, _nrt=False)
+def _place_groups(geo, st, skin, pair_i, pair_j, local, g_cap_chunk, f_cap_chunk, overflow, g_off, f_off, sg, sf,
+                  out_g, out_f):
+    for k in prange(overflow.shape[0]):
+        _place_chunk(geo, st, skin, pair_i, pair_j, k, local[k], g_cap_chunk, f_cap_chunk, overflow, g_off,
+                     f_off, sg, sf, out_g, out_f)
 
 
 class GroupWorkspace:
@@ -352,8 +341,13 @@ def build_groups(geo, st, skin, pair_i, pair_j, workspace=None, parallel=True) -
     counts = np.zeros((2, npairs), np.int64)
     overflow = np.zeros(n_chunks, np.int64)
     g_cap, f_cap, sg, sf = ws.scratch(n_chunks)
-    to_scratch, place = _group_kernels(bool(parallel))
-    to_scratch(geo, st, skin, pair_i, pair_j, local, g_cap, f_cap, counts, overflow, sg, sf)
+    # in threads, or (a serial scene: a few chunks) the chunks in turn from here, with no
+    # kernel of its own to compile
+    if parallel:
+        _groups_to_scratch(geo, st, skin, pair_i, pair_j, local, g_cap, f_cap, counts, overflow, sg, sf)
+    else:
+        for k in range(n_chunks):
+            _groups_chunk(geo, st, skin, pair_i, pair_j, k, local[k], g_cap, f_cap, counts, overflow, sg, sf)
     g_off = np.zeros(npairs + 1, np.int64)
     f_off = np.zeros(npairs + 1, np.int64)
     np.cumsum(counts[0], out=g_off[1:])
@@ -362,7 +356,12 @@ def build_groups(geo, st, skin, pair_i, pair_j, workspace=None, parallel=True) -
     F = int(f_off[npairs])
     out_g = np.empty((GROUP_ROWS, G), np.int64)
     out_f = np.empty((FEATURE_ROWS, F), np.int64)
-    place(geo, st, skin, pair_i, pair_j, local, g_cap, f_cap, overflow, g_off, f_off, sg, sf, out_g, out_f)
+    if parallel:
+        _place_groups(geo, st, skin, pair_i, pair_j, local, g_cap, f_cap, overflow, g_off, f_off, sg, sf, out_g, out_f)
+    else:
+        for k in range(n_chunks):
+            _place_chunk(geo, st, skin, pair_i, pair_j, k, local[k], g_cap, f_cap, overflow, g_off, f_off, sg, sf,
+                         out_g, out_f)
     ws.adapt(npairs, G, F)
     return GroupLists(*out_g, features=Features(ftype=out_f[0], findex=out_f[1]))
 

@@ -3,6 +3,7 @@ history and, where it still holds, their gap bound; the dropped ones book their 
 """
 import math
 
+import numpy as np
 from numba import njit, prange
 
 from .arrays import lower_bound
@@ -133,72 +134,67 @@ def _transfer_chunk(k, n_chunks, chunk, nbody, old, n_old, new, old_feats, new_f
         p += 1
 
 
-def _make_transfer(parallel):
-    @njit(cache=True, parallel=parallel, _nrt=False)
-    def transfer(old, n_old, new, law, geo, energy, old_feats, new_feats, old_block_start, old_block_travel,
-                 new_hot, retired, chunk):
-        """Copy the force history of groups kept across a rebuild (same (i, j, key)), and
-        their gap bounds (loop._apart_limit) where these still hold; every history field of
-        the other new groups is set to no history (new may come from np.empty but for its
-        identity fields: body_i, body_j, key, side, vertex, other, feat_start, feat_stop).
-
-        Both lists are sorted by (i, j, key).  The cumulative dissipation and added
-        energy of the groups that disappear move to the global accumulators (contact_law.E_*;
-        elastic energy a dropped group still held, if any, counts as dissipated).
-
-        Gap bounds: an apart group kept, with gap_ref proven against its pair block's
-        odometer P (old_block_start, old_block_travel: the old model.Pairs), had at the
-        rebuild at least the margin gap_ref - P left; the new pair odometers restart
-        from 0, so that margin (less the rounding pad of the limit) is its new gap_ref.
-        It holds for an edge-edge group (the same two edges) and for a vertex group
-        whose new feature list is within the old one; the other groups get -inf (not
-        known: evaluated at the next step).
-
-        new_hot[c] is set to 1 for the kept groups that were evaluated at the last step
-        and not found apart (touching, or within reach: gap_ref -inf with skipping on; the
-        groups that the next steps will evaluate too), 0 for the others (Simulation, "hot
-        groups": where a group is kept changes the work, never the results).
-
-        In parallel (the parallel variant), over chunks of about `chunk` new groups that start at a body's first
-        group (each merges with the old groups of the same bodies); the groups dropped are marked
-        in retired (scratch, one entry per old group) and then booked one by one in order
-        (the same sums, bit for bit, as a serial merge, whatever the threads).
-
-        Returns how many of the dropped groups were touching with an overlap beyond
-        r_i + r_j: deep contacts whose features left the lists (a touching contact of
-        overlap below r_i + r_j always keeps its group; a support taken out of the scene
-        drops its contacts too)."""
-        n_new = new.body_i.shape[0]
-        n_chunks = max(1, (n_new + chunk - 1) // chunk)
-        for k in prange(n_chunks):
-            _transfer_chunk(k, n_chunks, chunk, geo.radius.shape[0], old, n_old, new, old_feats, new_feats,
-                            old_block_start, old_block_travel, new_hot, retired)
-        lost = 0
-        for p in range(n_old):
-            if retired[p] != 0:
-                lost += _retire(old, p, law, geo, energy)
-        return lost
-
-    return transfer
-
-
-_TRANSFER = {}
+@njit(cache=True, parallel=True, _nrt=False)
+def _transfer_parallel(old, n_old, new, law, geo, energy, old_feats, new_feats, old_block_start, old_block_travel,
+                       new_hot, retired, chunk):
+    n_new = new.body_i.shape[0]
+    n_chunks = max(1, (n_new + chunk - 1) // chunk)
+    for k in prange(n_chunks):
+        _transfer_chunk(k, n_chunks, chunk, geo.radius.shape[0], old, n_old, new, old_feats, new_feats,
+                        old_block_start, old_block_travel, new_hot, retired)
+    lost = 0
+    for p in range(n_old):
+        if retired[p] != 0:
+            lost += _retire(old, p, law, geo, energy)
+    return lost
 
 
 def transfer_history(old, n_old, new, law, geo, energy, old_feats, new_feats, old_block_start, old_block_travel,
                      new_hot, retired, parallel, chunk=TRANSFER_CHUNK):
-    """The history transfer of a rebuild (the kernel's docstring: transfer_kernel);
-    parallel: the variant in threads (False: serial, the same bits)."""
-    return transfer_kernel(parallel)(old, n_old, new, law, geo, energy, old_feats, new_feats, old_block_start,
-                                     old_block_travel, new_hot, retired, chunk)
+    """Copy the force history of groups kept across a rebuild (same (i, j, key)), and
+    their gap bounds (loop._apart_limit) where these still hold; every history field of
+    the other new groups is set to no history (new may come from np.empty but for its
+    identity fields: body_i, body_j, key, side, vertex, other, feat_start, feat_stop).
 
+    Both lists are sorted by (i, j, key).  The cumulative dissipation and added
+    energy of the groups that disappear move to the global accumulators (contact_law.E_*;
+    elastic energy a dropped group still held, if any, counts as dissipated).
 
-def transfer_kernel(parallel):
-    """The history transfer kernel of a variant (made once per process)."""
-    parallel = bool(parallel)
-    if parallel not in _TRANSFER:
-        _TRANSFER[parallel] = _make_transfer(parallel)
-    return _TRANSFER[parallel]
+    Gap bounds: an apart group kept, with gap_ref proven against its pair block's
+    odometer P (old_block_start, old_block_travel: the old model.Pairs), had at the
+    rebuild at least the margin gap_ref - P left; the new pair odometers restart
+    from 0, so that margin (less the rounding pad of the limit) is its new gap_ref.
+    It holds for an edge-edge group (the same two edges) and for a vertex group
+    whose new feature list is within the old one; the other groups get -inf (not
+    known: evaluated at the next step).
+
+    new_hot[c] is set to 1 for the kept groups that were evaluated at the last step
+    and not found apart (touching, or within reach: gap_ref -inf with skipping on; the
+    groups that the next steps will evaluate too), 0 for the others (Simulation, "hot
+    groups": where a group is kept changes the work, never the results).
+
+    In parallel (parallel True: in threads; False, a serial scene: the chunks in turn), over chunks of about `chunk` new groups that start at a body's first
+    group (each merges with the old groups of the same bodies); the groups dropped are marked
+    in retired (scratch, one entry per old group) and then booked one by one in order
+    (the same sums, bit for bit, as a serial merge, whatever the threads).
+
+    Returns how many of the dropped groups were touching with an overlap beyond
+    r_i + r_j: deep contacts whose features left the lists (a touching contact of
+    overlap below r_i + r_j always keeps its group; a support taken out of the scene
+    drops its contacts too)."""
+    if parallel:
+        return _transfer_parallel(old, n_old, new, law, geo, energy, old_feats, new_feats, old_block_start,
+                                  old_block_travel, new_hot, retired, chunk)
+    # a serial scene (a few chunks): the chunks in turn from here, no kernel of its own
+    n_new = new.body_i.shape[0]
+    n_chunks = max(1, (n_new + chunk - 1) // chunk)
+    for k in range(n_chunks):
+        _transfer_chunk(k, n_chunks, chunk, geo.radius.shape[0], old, n_old, new, old_feats, new_feats,
+                        old_block_start, old_block_travel, new_hot, retired)
+    lost = 0
+    for p in np.flatnonzero(retired[:n_old]):
+        lost += _retire(old, p, law, geo, energy)
+    return lost
 
 
 @njit(cache=True, _nrt=False)

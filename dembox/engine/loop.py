@@ -34,7 +34,6 @@ edge-edge groups; spheres on plates compile no edge kernel).  Every variant runs
 same chunk functions: the same bits.
 """
 import math
-from collections import namedtuple
 
 import numpy as np
 from numba import njit, prange
@@ -626,101 +625,68 @@ def _step_status(geo, verlet, flags, skin):
     return STATUS_OK
 
 
-def _make_evaluate_driver(parallel, edges):
-    @njit(cache=True, parallel=parallel, _nrt=False)
+def _make_evaluate_driver(edges):
+    @njit(cache=True, parallel=True, _nrt=False)
     def evaluate_contacts(geo, law, st, c, hot, feats, pairs, step, verlet, scratch):
         """Contact geometry and forces of every group not proven apart (Eqs. 1-4),
-        history updated in place, chunk by chunk (_make_evaluate_chunk)."""
+        history updated in place, chunk by chunk in threads (_make_evaluate_chunk)."""
         npc = n_pair_chunks(pairs.body_i.shape[0])
-        if edges:
-            for k in prange(npc):
+        for k in prange(npc):
+            if edges:
                 _evaluate_chunk_with_edges(geo, law, st, c, hot, feats, pairs, step, verlet, scratch, k)
-        else:
-            for k in prange(npc):
+            else:
                 _evaluate_chunk_without_edges(geo, law, st, c, hot, feats, pairs, step, verlet, scratch, k)
     return evaluate_contacts
 
 
-def _make_body_drivers(parallel):
-    @njit(cache=True, parallel=parallel, _nrt=False)
-    def drift(geo, st, step):
-        """Steps 1-3 of every free body (_drift_chunk)."""
-        nb = n_chunks(geo.nfree)
-        for k in prange(nb):
-            _drift_chunk(geo, st, step.dt, k)
-
-    @njit(cache=True, parallel=parallel, _nrt=False)
-    def accumulate_forces(geo, st, c, hot, pairs):
-        """Force and torque on every free body (_accumulate_chunk)."""
-        nb = n_chunks(geo.nfree)
-        for k in prange(nb):
-            _accumulate_chunk(geo, st, c, hot, pairs, k)
-
-    @njit(cache=True, parallel=parallel, _nrt=False)
-    def kick_and_check(geo, st, step, verlet, scratch):
-        """Step 5, the displacement bounds and the odometers (_kick_check_chunk)."""
-        nb = n_chunks(geo.nfree)
-        for k in prange(nb):
-            _kick_check_chunk(geo, st, step, verlet, scratch.flags, k)
-
-    @njit(cache=True, parallel=parallel, _nrt=False)
-    def start_up_kick(geo, st, step, scratch):
-        """Accelerations and angular velocities at t = 0 (_kick_chunk, half=False)."""
-        nb = n_chunks(geo.nfree)
-        for k in prange(nb):
-            _kick_chunk(geo, st, step, False, scratch.flags, k)
-
-    return drift, accumulate_forces, kick_and_check, start_up_kick
+@njit(cache=True, parallel=True, _nrt=False)
+def _drift_parallel(geo, st, step):
+    """Steps 1-3 of every free body (_drift_chunk), in threads."""
+    nb = n_chunks(geo.nfree)
+    for k in prange(nb):
+        _drift_chunk(geo, st, step.dt, k)
 
 
-# The phase drivers of each variant, module-level names that the step loops below call
-# (a kernel made by a factory must not capture another kernel: Numba's cache key would
-# then change from process to process).  Each loop over chunks is in a driver of its own,
-# whose records are its own arguments: Numba's parallel lowering rebuilds a record
-# passed into a prange loop only from an argument (not from a record's attribute), and
-# not a record of records.
-_evaluate_serial_edges = _make_evaluate_driver(False, True)
-_evaluate_serial_vertices = _make_evaluate_driver(False, False)
-_evaluate_parallel_edges = _make_evaluate_driver(True, True)
-_evaluate_parallel_vertices = _make_evaluate_driver(True, False)
-_drift_serial, _accumulate_serial, _kick_check_serial, _start_up_kick_serial = _make_body_drivers(False)
-_drift_parallel, _accumulate_parallel, _kick_check_parallel, _start_up_kick_parallel = _make_body_drivers(True)
+@njit(cache=True, parallel=True, _nrt=False)
+def _accumulate_parallel(geo, st, c, hot, pairs):
+    """Force and torque on every free body (_accumulate_chunk), in threads."""
+    nb = n_chunks(geo.nfree)
+    for k in prange(nb):
+        _accumulate_chunk(geo, st, c, hot, pairs, k)
 
 
-def _make_contacts_and_forces(parallel, edges):
-    @njit(cache=True, _nrt=False)
-    def contacts_and_forces(geo, law, st, groups, verlet, step, scratch):
-        """Step 4: the contacts (the evaluate_contacts driver of the variant) and the
-        force sums."""
-        c = groups.contacts
-        hot = groups.hot
-        feats = groups.features
-        pairs = groups.pairs
-        if parallel:
-            if edges:
-                _evaluate_parallel_edges(geo, law, st, c, hot, feats, pairs, step, verlet, scratch)
-            else:
-                _evaluate_parallel_vertices(geo, law, st, c, hot, feats, pairs, step, verlet, scratch)
-            _accumulate_parallel(geo, st, c, hot, pairs)
-        else:
-            if edges:
-                _evaluate_serial_edges(geo, law, st, c, hot, feats, pairs, step, verlet, scratch)
-            else:
-                _evaluate_serial_vertices(geo, law, st, c, hot, feats, pairs, step, verlet, scratch)
-            _accumulate_serial(geo, st, c, hot, pairs)
-    return contacts_and_forces
+@njit(cache=True, parallel=True, _nrt=False)
+def _kick_check_parallel(geo, st, step, verlet, scratch):
+    """Step 5, the displacement bounds and the odometers (_kick_check_chunk), in threads."""
+    nb = n_chunks(geo.nfree)
+    for k in prange(nb):
+        _kick_check_chunk(geo, st, step, verlet, scratch.flags, k)
 
 
-_contacts_serial_edges = _make_contacts_and_forces(False, True)
-_contacts_serial_vertices = _make_contacts_and_forces(False, False)
-_contacts_parallel_edges = _make_contacts_and_forces(True, True)
-_contacts_parallel_vertices = _make_contacts_and_forces(True, False)
+@njit(cache=True, parallel=True, _nrt=False)
+def _start_up_kick_parallel(geo, st, step, scratch):
+    """Accelerations and angular velocities at t = 0 (_kick_chunk, half=False), in threads."""
+    nb = n_chunks(geo.nfree)
+    for k in prange(nb):
+        _kick_chunk(geo, st, step, False, scratch.flags, k)
 
 
-def _make_step_kernels(parallel, edges):
-    """The step loop of one variant (module docstring), with the variant's step-4 and
-    start-up kernels: the branches on the constants parallel and edges are pruned before
-    typing, so a variant compiles its own drivers only."""
+# The parallel drivers: each loop over chunks in a kernel of its own, whose records are
+# its own arguments (Numba's parallel lowering rebuilds a record passed into a prange loop
+# only from an argument, not from a record's attribute, and not a record of records).
+# They are module-level names that the step loops call: a kernel made by a factory must
+# not capture another kernel (Numba's cache key would change from process to process).
+# The serial variants have no drivers: their step loop runs the chunk loops itself, and
+# their start-up evaluation loops over the chunks from Python (a serial scene, below
+# PARALLEL_MIN_BODIES free bodies, has a handful of chunks): fewer kernels to compile.
+_evaluate_parallel_edges = _make_evaluate_driver(True)
+_evaluate_parallel_vertices = _make_evaluate_driver(False)
+
+
+def _make_advance(parallel, edges):
+    """The step loop of one variant (module docstring): the branches on the constants
+    parallel and edges are pruned before typing, so a variant compiles its own kernels
+    only."""
 
     @njit(cache=True, _nrt=False)
     def advance(geo, law, st, groups, verlet, step, scratch, n_steps):
@@ -735,65 +701,108 @@ def _make_step_kernels(parallel, edges):
         verlet.moved must hold displacement_since_rebuild for the state given
         (_kick_check_chunk keeps it up to date from step to step, and the odometers
         verlet.travel).  n_steps = 0 only compiles (or loads) the kernel."""
+        c = groups.contacts
+        hot = groups.hot
+        feats = groups.features
+        pairs = groups.pairs
+        nb = n_chunks(geo.nfree)
+        npc = n_pair_chunks(pairs.body_i.shape[0])
         for s in range(n_steps):
             if parallel:
                 _drift_parallel(geo, st, step)
-            else:
-                _drift_serial(geo, st, step)
-            if parallel:
                 if edges:
-                    _contacts_parallel_edges(geo, law, st, groups, verlet, step, scratch)
+                    _evaluate_parallel_edges(geo, law, st, c, hot, feats, pairs, step, verlet, scratch)
                 else:
-                    _contacts_parallel_vertices(geo, law, st, groups, verlet, step, scratch)
-            else:
-                if edges:
-                    _contacts_serial_edges(geo, law, st, groups, verlet, step, scratch)
-                else:
-                    _contacts_serial_vertices(geo, law, st, groups, verlet, step, scratch)
-            if parallel:
+                    _evaluate_parallel_vertices(geo, law, st, c, hot, feats, pairs, step, verlet, scratch)
+                _accumulate_parallel(geo, st, c, hot, pairs)
                 _kick_check_parallel(geo, st, step, verlet, scratch)
             else:
-                _kick_check_serial(geo, st, step, verlet, scratch)
+                for k in range(nb):
+                    _drift_chunk(geo, st, step.dt, k)
+                for k in range(npc):
+                    if edges:
+                        _evaluate_chunk_with_edges(geo, law, st, c, hot, feats, pairs, step, verlet, scratch, k)
+                    else:
+                        _evaluate_chunk_without_edges(geo, law, st, c, hot, feats, pairs, step, verlet, scratch, k)
+                for k in range(nb):
+                    _accumulate_chunk(geo, st, c, hot, pairs, k)
+                for k in range(nb):
+                    _kick_check_chunk(geo, st, step, verlet, scratch.flags, k)
             scratch.counts[0] += 1
             status = _step_status(geo, verlet, scratch.flags, step.skin)
             if status != STATUS_OK:
                 return status, s + 1
         return STATUS_OK, n_steps
 
-    contacts = {(False, False): _contacts_serial_vertices, (False, True): _contacts_serial_edges,
-                (True, False): _contacts_parallel_vertices, (True, True): _contacts_parallel_edges}
-    start_up_kick = _start_up_kick_parallel if parallel else _start_up_kick_serial
-    return advance, contacts[(parallel, edges)], start_up_kick
+    return advance
 
 
-PhaseKernels = namedtuple("PhaseKernels", ["drift", "evaluate_contacts", "accumulate_forces", "kick_and_check"])
-#: a variant's kernels: advance (the step loop), contacts_and_forces (step 4 alone) and
-#: start_up_kick (the accelerations at t = 0): the start-up evaluation is the last two
-StepKernels = namedtuple("StepKernels", ["advance", "contacts_and_forces", "start_up_kick"])
+class StepKernels:
+    """A variant's kernels: `advance` (the step loop) and the start-up evaluation
+    (`initial_forces`: contacts with no history, forces, accelerations at t = 0), and
+    the phases of a step one by one (`drift`, `evaluate_contacts`, `accumulate_forces`,
+    `kick_and_check`, for profiling them: scripts/bench.py), each run by the parallel
+    drivers or, serial, by loops over the same chunk functions."""
+
+    def __init__(self, parallel: bool, edges: bool):
+        self.parallel = parallel
+        self.edges = edges
+        self.advance = _make_advance(parallel, edges)
+        self._evaluate_chunk = _evaluate_chunk_with_edges if edges else _evaluate_chunk_without_edges
+
+    def drift(self, geo, st, step):
+        if self.parallel:
+            return _drift_parallel(geo, st, step)
+        for k in range(_n_chunks(geo.nfree, CHUNK)):
+            _drift_chunk(geo, st, step.dt, k)
+
+    def evaluate_contacts(self, geo, law, st, c, hot, feats, pairs, step, verlet, scratch):
+        if self.parallel:
+            driver = _evaluate_parallel_edges if self.edges else _evaluate_parallel_vertices
+            return driver(geo, law, st, c, hot, feats, pairs, step, verlet, scratch)
+        for k in range(_n_chunks(pairs.body_i.shape[0], PAIR_CHUNK)):
+            self._evaluate_chunk(geo, law, st, c, hot, feats, pairs, step, verlet, scratch, k)
+
+    def accumulate_forces(self, geo, st, c, hot, pairs):
+        if self.parallel:
+            return _accumulate_parallel(geo, st, c, hot, pairs)
+        for k in range(_n_chunks(geo.nfree, CHUNK)):
+            _accumulate_chunk(geo, st, c, hot, pairs, k)
+
+    def kick_and_check(self, geo, st, step, verlet, scratch):
+        if self.parallel:
+            return _kick_check_parallel(geo, st, step, verlet, scratch)
+        for k in range(_n_chunks(geo.nfree, CHUNK)):
+            _kick_check_chunk(geo, st, step, verlet, scratch.flags, k)
+
+    def initial_forces(self, geo, law, st, groups, verlet, step, scratch):
+        """Contacts, forces and accelerations at t = 0 (step: dt 0, no skipping)."""
+        c, hot, feats, pairs = groups
+        self.evaluate_contacts(geo, law, st, c, hot, feats, pairs, step, verlet, scratch)
+        self.accumulate_forces(geo, st, c, hot, pairs)
+        if self.parallel:
+            _start_up_kick_parallel(geo, st, step, scratch)
+        else:
+            for k in range(_n_chunks(geo.nfree, CHUNK)):
+                _kick_chunk(geo, st, step, False, scratch.flags, k)
+
+
+def _n_chunks(n, size):
+    return (int(n) + size - 1) // size
+
+
 _STEP_KERNELS = {}
 
 
 def step_kernels(parallel: bool, edges: bool) -> StepKernels:
-    """The step loop and start-up evaluation of a scene's variant: `parallel` (threads,
-    from PARALLEL_MIN_BODIES free bodies; Simulation) and `edges` (the scene can have
-    edge-edge groups, scene_has_edge_pairs).  Made once per process, compiled (or loaded
-    from the cache) at the first call."""
+    """The kernels of a scene's variant: `parallel` (threads, from PARALLEL_MIN_BODIES
+    free bodies; Simulation) and `edges` (the scene can have edge-edge groups,
+    scene_has_edge_pairs).  Made once per process, compiled (or loaded from the cache) at
+    the first call."""
     key = (bool(parallel), bool(edges))
     if key not in _STEP_KERNELS:
-        _STEP_KERNELS[key] = StepKernels(*_make_step_kernels(*key))
+        _STEP_KERNELS[key] = StepKernels(*key)
     return _STEP_KERNELS[key]
-
-
-def phase_kernels(parallel: bool, edges: bool) -> PhaseKernels:
-    """The phases of a step one by one, per variant (the drivers the step loop calls),
-    for profiling them (scripts/bench.py): drift(geo, st, step), evaluate_contacts(geo,
-    law, st, c, hot, features, pairs, step, verlet, scratch), accumulate_forces(geo, st,
-    c, hot, pairs), kick_and_check(geo, st, step, verlet, scratch)."""
-    if parallel:
-        evaluate = _evaluate_parallel_edges if edges else _evaluate_parallel_vertices
-        return PhaseKernels(_drift_parallel, evaluate, _accumulate_parallel, _kick_check_parallel)
-    evaluate = _evaluate_serial_edges if edges else _evaluate_serial_vertices
-    return PhaseKernels(_drift_serial, evaluate, _accumulate_serial, _kick_check_serial)
 
 
 def scene_has_edge_pairs(geo) -> bool:

@@ -248,10 +248,8 @@ class Simulation:
         self._hot_enter()
         try:
             # contacts start with no history, every group evaluated (dt 0, no skipping)
-            params = self.step_params(start_up=True)
-            self.kernels.contacts_and_forces(self.model.geometry, self.law, self.state, self.contact_set(),
-                                             self.verlet(), params, self.scratch())
-            self.kernels.start_up_kick(self.model.geometry, self.state, params, self.scratch())
+            self.kernels.initial_forces(self.model.geometry, self.law, self.state, self.contact_set(), self.verlet(),
+                                        self.step_params(start_up=True), self.scratch())
         finally:
             self._hot_leave()
 
