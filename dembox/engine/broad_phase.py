@@ -229,7 +229,8 @@ def _pairs_parallel(geo, poses, boxes, grid, skin, active, out):
     bodies, in threads."""
     n = geo.nfree
     for k in prange((n + BODY_CHUNK - 1) // BODY_CHUNK):
-        _pairs_range(geo, poses, boxes, grid, skin, active, out, k * BODY_CHUNK, min(n, (k + 1) * BODY_CHUNK))
+        start = np.int64(k) * BODY_CHUNK
+        _pairs_range(geo, poses, boxes, grid, skin, active, out, start, min(n, start + BODY_CHUNK))
 
 
 def _pairs_all(geo, poses, boxes, grid, skin, active, out, parallel):

@@ -286,7 +286,7 @@ def _place_chunk(geo, st, skin, pair_i, pair_j, k, local, g_cap_chunk, f_cap_chu
 @njit(cache=True, parallel=True, _nrt=False)
 def _groups_to_scratch(geo, st, skin, pair_i, pair_j, local, g_cap_chunk, f_cap_chunk, counts, overflow, sg, sf):
     for k in prange(overflow.shape[0]):
-        _groups_chunk(geo, st, skin, pair_i, pair_j, k, local[k], g_cap_chunk, f_cap_chunk, counts, overflow,
+        _groups_chunk(geo, st, skin, pair_i, pair_j, np.int64(k), local[k], g_cap_chunk, f_cap_chunk, counts, overflow,
                       sg, sf)
 
 
@@ -294,7 +294,7 @@ def _groups_to_scratch(geo, st, skin, pair_i, pair_j, local, g_cap_chunk, f_cap_
 def _place_groups(geo, st, skin, pair_i, pair_j, local, g_cap_chunk, f_cap_chunk, overflow, g_off, f_off, sg, sf,
                   out_g, out_f):
     for k in prange(overflow.shape[0]):
-        _place_chunk(geo, st, skin, pair_i, pair_j, k, local[k], g_cap_chunk, f_cap_chunk, overflow, g_off,
+        _place_chunk(geo, st, skin, pair_i, pair_j, np.int64(k), local[k], g_cap_chunk, f_cap_chunk, overflow, g_off,
                      f_off, sg, sf, out_g, out_f)
 
 

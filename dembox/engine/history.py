@@ -140,7 +140,7 @@ def _transfer_parallel(old, n_old, new, law, geo, energy, old_feats, new_feats, 
     n_new = new.body_i.shape[0]
     n_chunks = max(1, (n_new + chunk - 1) // chunk)
     for k in prange(n_chunks):
-        _transfer_chunk(k, n_chunks, chunk, geo.radius.shape[0], old, n_old, new, old_feats, new_feats,
+        _transfer_chunk(np.int64(k), n_chunks, chunk, geo.radius.shape[0], old, n_old, new, old_feats, new_feats,
                         old_block_start, old_block_travel, new_hot, retired)
     lost = 0
     for p in range(n_old):
@@ -173,10 +173,11 @@ def transfer_history(old, n_old, new, law, geo, energy, old_feats, new_feats, ol
     groups that the next steps will evaluate too), 0 for the others (Simulation, "hot
     groups": where a group is kept changes the work, never the results).
 
-    In parallel (parallel True: in threads; False, a serial scene: the chunks in turn), over chunks of about `chunk` new groups that start at a body's first
-    group (each merges with the old groups of the same bodies); the groups dropped are marked
-    in retired (scratch, one entry per old group) and then booked one by one in order
-    (the same sums, bit for bit, as a serial merge, whatever the threads).
+    In chunks of about `chunk` new groups that start at a body's first group (each
+    merges with the old groups of the same bodies), in threads (parallel) or in turn (a
+    serial scene); the groups dropped are marked in retired (scratch, one entry per old
+    group) and then booked one by one in order (the same sums, bit for bit, as a serial
+    merge, whatever the threads).
 
     Returns how many of the dropped groups were touching with an overlap beyond
     r_i + r_j: deep contacts whose features left the lists (a touching contact of

@@ -74,6 +74,9 @@ HANDOVER_ABS_PAD = 1.0e-12
 #   loop breaks Numba's parallel lowering ("scalar type Contacts given for non scalar
 #   argument"): the kernels unpack it before their loops and the chunk functions take
 #   its flat records;
+# * a prange loop's index is int64 while Numba types the loop and uint64 in the threads'
+#   function it makes of it: each chunk function would be compiled twice; the parallel
+#   drivers pass np.int64(k), the type of the serial loops' index too;
 # * a constant argument in a call from compiled code (0, False) makes Numba compile the
 #   callee again for that literal value: the chunk functions take the chunk's index k,
 #   a loop variable, never a constant.
@@ -633,9 +636,10 @@ def _make_evaluate_driver(edges):
         npc = n_pair_chunks(pairs.body_i.shape[0])
         for k in prange(npc):
             if edges:
-                _evaluate_chunk_with_edges(geo, law, st, c, hot, feats, pairs, step, verlet, scratch, k)
+                _evaluate_chunk_with_edges(geo, law, st, c, hot, feats, pairs, step, verlet, scratch, np.int64(k))
             else:
-                _evaluate_chunk_without_edges(geo, law, st, c, hot, feats, pairs, step, verlet, scratch, k)
+                _evaluate_chunk_without_edges(geo, law, st, c, hot, feats, pairs, step, verlet, scratch,
+                                              np.int64(k))
     return evaluate_contacts
 
 
@@ -644,7 +648,7 @@ def _drift_parallel(geo, st, step):
     """Steps 1-3 of every free body (_drift_chunk), in threads."""
     nb = n_chunks(geo.nfree)
     for k in prange(nb):
-        _drift_chunk(geo, st, step.dt, k)
+        _drift_chunk(geo, st, step.dt, np.int64(k))
 
 
 @njit(cache=True, parallel=True, _nrt=False)
@@ -652,7 +656,7 @@ def _accumulate_parallel(geo, st, c, hot, pairs):
     """Force and torque on every free body (_accumulate_chunk), in threads."""
     nb = n_chunks(geo.nfree)
     for k in prange(nb):
-        _accumulate_chunk(geo, st, c, hot, pairs, k)
+        _accumulate_chunk(geo, st, c, hot, pairs, np.int64(k))
 
 
 @njit(cache=True, parallel=True, _nrt=False)
@@ -660,7 +664,7 @@ def _kick_check_parallel(geo, st, step, verlet, scratch):
     """Step 5, the displacement bounds and the odometers (_kick_check_chunk), in threads."""
     nb = n_chunks(geo.nfree)
     for k in prange(nb):
-        _kick_check_chunk(geo, st, step, verlet, scratch.flags, k)
+        _kick_check_chunk(geo, st, step, verlet, scratch.flags, np.int64(k))
 
 
 @njit(cache=True, parallel=True, _nrt=False)
@@ -668,7 +672,7 @@ def _start_up_kick_parallel(geo, st, step, scratch):
     """Accelerations and angular velocities at t = 0 (_kick_chunk, half=False), in threads."""
     nb = n_chunks(geo.nfree)
     for k in prange(nb):
-        _kick_chunk(geo, st, step, False, scratch.flags, k)
+        _kick_chunk(geo, st, step, False, scratch.flags, np.int64(k))
 
 
 # The parallel drivers: each loop over chunks in a kernel of its own, whose records are
