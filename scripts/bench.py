@@ -99,7 +99,7 @@ def slope_scenario(n: int, seed: int = 1, dt: float | str = "auto", skin: float 
 
 def step_phases(sim, n_steps: int) -> dict:
     """Seconds per body-step of each phase of a step, from the kernels of the step loop
-    called one by one (loop.phase_kernels), with the lists rebuilt (untimed) where the loop would:
+    called one by one (loop.step_kernels: its phases), with the lists rebuilt (untimed) where the loop would:
     motion (drift, kick, displacement check) and contacts (narrow phase: the
     closest candidate feature of every group, and the contact laws; fused in one
     kernel), force sums.  Then the same steps again, untimed, counting what the

@@ -18,7 +18,6 @@ import numpy as np
 
 from conftest import BRICK_BRICK, BRICK_SUPPORT, add_pair, base_scenario, floor, scenario
 from test_determinism import heap_of_bricks
-from dembox.engine import loop
 from dembox.engine.simulation import Simulation
 from dembox.model import build_model
 
@@ -84,7 +83,7 @@ def test_spheres_on_a_plate_compile_no_edge_kernel():
 
 def test_a_variant_does_not_compile_the_branch_of_the_other():
     """What the variants rely on: a kernel made by a factory with a constant flag (as
-    loop._make_step_kernels, loop._make_evaluate_chunk) does not type, let alone compile,
+    loop._make_advance, loop._make_evaluate_chunk) does not type, let alone compile,
     the branch of the other value: Numba prunes a branch on a closure constant before
     typing.  The pruned branch here could not be typed at all."""
     from numba import njit
@@ -112,7 +111,6 @@ def test_serial_and_parallel_variants_give_the_same_bits():
         sim = Simulation(build_model(scenario(doc)))
         assert sim.parallel          # 64 bodies: the parallel variant by default
         sim.parallel = parallel
-        sim.kernels = loop.step_kernels(parallel, sim.edges)
         sim.initialise()
         sim.advance(1500)
         states.append((sim.checkpoint(), sim.rebuilds, sim.n_contacts))

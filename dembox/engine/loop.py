@@ -757,26 +757,26 @@ class StepKernels:
     def drift(self, geo, st, step):
         if self.parallel:
             return _drift_parallel(geo, st, step)
-        for k in range(_n_chunks(geo.nfree, CHUNK)):
+        for k in range(n_chunks.py_func(int(geo.nfree))):
             _drift_chunk(geo, st, step.dt, k)
 
     def evaluate_contacts(self, geo, law, st, c, hot, feats, pairs, step, verlet, scratch):
         if self.parallel:
             driver = _evaluate_parallel_edges if self.edges else _evaluate_parallel_vertices
             return driver(geo, law, st, c, hot, feats, pairs, step, verlet, scratch)
-        for k in range(_n_chunks(pairs.body_i.shape[0], PAIR_CHUNK)):
+        for k in range(n_pair_chunks.py_func(int(pairs.body_i.shape[0]))):
             self._evaluate_chunk(geo, law, st, c, hot, feats, pairs, step, verlet, scratch, k)
 
     def accumulate_forces(self, geo, st, c, hot, pairs):
         if self.parallel:
             return _accumulate_parallel(geo, st, c, hot, pairs)
-        for k in range(_n_chunks(geo.nfree, CHUNK)):
+        for k in range(n_chunks.py_func(int(geo.nfree))):
             _accumulate_chunk(geo, st, c, hot, pairs, k)
 
     def kick_and_check(self, geo, st, step, verlet, scratch):
         if self.parallel:
             return _kick_check_parallel(geo, st, step, verlet, scratch)
-        for k in range(_n_chunks(geo.nfree, CHUNK)):
+        for k in range(n_chunks.py_func(int(geo.nfree))):
             _kick_check_chunk(geo, st, step, verlet, scratch.flags, k)
 
     def initial_forces(self, geo, law, st, groups, verlet, step, scratch):
@@ -787,12 +787,8 @@ class StepKernels:
         if self.parallel:
             _start_up_kick_parallel(geo, st, step, scratch)
         else:
-            for k in range(_n_chunks(geo.nfree, CHUNK)):
+            for k in range(n_chunks.py_func(int(geo.nfree))):
                 _kick_chunk(geo, st, step, False, scratch.flags, k)
-
-
-def _n_chunks(n, size):
-    return (int(n) + size - 1) // size
 
 
 _STEP_KERNELS = {}

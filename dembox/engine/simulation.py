@@ -157,7 +157,6 @@ class Simulation:
         #: the scene can have edge-edge groups (loop.scene_has_edge_pairs): the kernel variant
         #: with the edge narrow phase (a rebuild that finds one switches to it)
         self.edges = loop.scene_has_edge_pairs(model.geometry)
-        self.kernels = loop.step_kernels(self.parallel, self.edges)
         self.group_workspace = groups.GroupWorkspace()
         #: new groups per chunk of the history transfer (a work size, not a result)
         self.transfer_chunk = history.TRANSFER_CHUNK
@@ -182,15 +181,11 @@ class Simulation:
     def scratch(self) -> StepScratch:
         return StepScratch(self.counts, self.flags, self.work)
 
-    def compile_kernels(self) -> None:
-        """Compile (or load from the cache) the step loop of this scene's variant now,
-        without stepping: a run announces the first-run compilation around it."""
-        self._hot_enter()
-        try:
-            self.kernels.advance(self.model.geometry, self.law, self.state, self.contact_set(), self.verlet(),
-                                 self.step_params(), self.scratch(), 0)
-        finally:
-            self._hot_leave()
+    @property
+    def kernels(self) -> loop.StepKernels:
+        """The kernels of this scene's variant (loop.step_kernels: made once per process),
+        from `parallel` and `edges`."""
+        return loop.step_kernels(self.parallel, self.edges)
 
     def _pairs_of(self, c: Contacts) -> Pairs:
         """The pair blocks of the contact groups c (model.Pairs), with their summaries."""
@@ -299,7 +294,6 @@ class Simulation:
             getattr(new, name)[:] = getattr(lists, name)
         if not self.edges and np.any(lists.side == SIDE_EDGE_EDGE):
             self.edges = True       # (scene_has_edge_pairs said no: a safeguard)
-            self.kernels = loop.step_kernels(self.parallel, self.edges)
         old = self.contacts_
         rsum_old = geo.radius[old.body_i] + geo.radius[old.body_j]
         deep_old = (old.kind != 0) & (old.overlap > rsum_old)
