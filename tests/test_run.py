@@ -178,20 +178,23 @@ def test_sigint_writes_a_checkpoint_and_exits_cleanly(tmp_path):
 
 
 def test_sigint_between_sparse_snapshots_is_served_at_once_and_resumes_bit_identical(tmp_path):
-    """With one snapshot a second of simulated time (500 000 steps), the interruption is
-    not kept waiting for the next snapshot: the checkpoint is taken off the snapshot grid
-    within a few seconds, and the resumed run ends bit-identical to an uninterrupted one."""
-    doc = drop_doc(duration=2.0)
+    """With snapshots and checkpoints only at the start and the end (1.5 million steps apart,
+    about 3 s of warm run time here), the interruption is not kept waiting for the next
+    snapshot: the checkpoint is taken off the grid, and the resumed run ends bit-identical
+    to an uninterrupted one. The grid has no interior point, so however fast the host,
+    any interruption served before the end is off it (with a grid point at mid-run, a
+    fast host used to reach it before the signal came)."""
+    doc = drop_doc(duration=3.0)
     doc["simulation"]["dt"] = 2.0e-6
-    doc["output"]["snapshot_every"] = 1.0
-    doc["output"]["checkpoint_every"] = 1.0
+    doc["output"]["snapshot_every"] = 3.0
+    doc["output"]["checkpoint_every"] = 3.0
     sc_path = write_scenario(doc, tmp_path / "drop.toml")
     out = tmp_path / "int.h5"
     returncode, err, waited = _run_and_interrupt(sc_path, out, after=0.5)
     assert returncode == 130, err
     with read_run(out) as run:
         step = run.checkpoint_attrs["step"]
-    assert 0 < step < 1_000_000 and step % 500_000 != 0    # off the snapshot grid
+    assert 0 < step < 1_500_000                           # off the snapshot grid {0, 1.5e6}
     # the off-grid step above is the property; the time bound is loose because on a cold
     # Numba cache the signal may arrive while the stepping kernels still compile
     assert waited < 90.0, waited
