@@ -27,7 +27,19 @@ Geometry = namedtuple("Geometry", [
     # edges of each face, indexing shape_face_edge_*)
     "shape_index", "shape_vert_start", "shape_vertices", "shape_edge_start", "shape_edges",
     "shape_face_start", "shape_face_poly", "shape_normals", "shape_face_offset",
-    "shape_face_edge_normal", "shape_face_edge_offset"])
+    "shape_face_edge_normal", "shape_face_edge_offset",
+    # terrain surfaces (dembox.mesh_body; docs/terrain.md): body_mesh[b] the surface index of
+    # body b (-1: not a surface); per surface m its triangle grid, cells
+    # mesh_cell_base[m]:mesh_cell_base[m + 1] of the sorted keys mesh_cell_keys, cell c's
+    # triangles (indices local to the surface) mesh_cell_face[mesh_cell_start[c]:mesh_cell_start[c + 1]];
+    # shape_face_edges: the shape edge of each polygon side (rows as shape_face_edge_*; -1 off
+    # surfaces); shape_edge_face (ne, 2) the shape faces on either side, shape_edge_flags
+    # (mesh_body.EDGE_*), shape_vertex_face the lowest face using each vertex, shape_vertex_flags
+    # (mesh_body.VERTEX_*); edge_opposite (global edges, 2): the global vertex of each
+    # adjacent triangle off the edge (the crest cone test; -1: none or not a surface)
+    "body_mesh", "mesh_grid_origin", "mesh_grid_cell", "mesh_cell_base", "mesh_cell_keys", "mesh_cell_start",
+    "mesh_cell_face", "shape_face_edges", "shape_edge_face", "shape_edge_flags", "shape_vertex_face",
+    "shape_vertex_flags", "edge_opposite"])
 Law = namedtuple("Law", ["kn", "en2", "kt", "mu"])
 State = namedtuple("State", [
     "pos", "quat", "vel", "angvel", "angvel_half", "angmom", "acc", "angacc", "force", "torque",
@@ -106,6 +118,7 @@ class Model:
     skin: float
     bodies: tuple = ()      # BodySpec of every free body, in body order: [[bodies]], then the fills' (placed)
     fills: tuple = ()       # dembox.fills.PlacedFill of every [[fills]] entry (layout and bodies)
+    terrains: tuple = ()    # dembox.terrain.TerrainSurface of every terrain support, in support order
 
     @property
     def nfree(self) -> int:
@@ -155,8 +168,41 @@ def face_planes(vertices, face_offsets, face_vertex, normals) -> dict:
     return {"face_offset": face_offset, "face_edge_normal": edge_normal, "face_edge_offset": edge_offset}
 
 
+def _surface_features(s) -> dict:
+    """_shape_features of a terrain surface (all faces triangles), vectorized."""
+    verts = np.ascontiguousarray(np.asarray(s.vertices, float).reshape(-1, 3))
+    edges = np.asarray(s.edges, np.int64).reshape(-1, 2)
+    tri = np.asarray(s.face_vertices, np.int64).reshape(-1, 3)
+    normals = np.ascontiguousarray(np.asarray(s.face_normals, float).reshape(-1, 3))
+    a = verts[tri]                                   # (nt, 3 corners, 3)
+    b = np.roll(a, -1, axis=1)
+    m = np.cross(normals[:, None, :], b - a)
+    m /= np.linalg.norm(m, axis=2)[:, :, None]
+    nb = vertex_neighbours_array(verts.shape[0], edges)
+    return {"vertices": verts, "edges": edges, "face_sizes": np.full(tri.shape[0], 3, np.int64),
+            "face_vertex": tri.reshape(-1), "normals": normals,
+            "face_offset": np.einsum("ij,ij->i", normals, a[:, 0]),
+            "face_edge_normal": np.ascontiguousarray(m.reshape(-1, 3)),
+            "face_edge_offset": np.einsum("ij,ij->i", m.reshape(-1, 3), a.reshape(-1, 3)),
+            "nbr_counts": np.diff(nb["vertex_nbr_start"]), "nbr": nb["vertex_nbr"]}
+
+
+def vertex_neighbours_array(nv: int, edges) -> dict:
+    """vertex_neighbours, vectorized (each vertex's neighbours in the order of the edges)."""
+    e = np.asarray(edges, np.int64).reshape(-1, 2)
+    src = np.stack([e[:, 0], e[:, 1]], axis=1).reshape(-1)
+    dst = np.stack([e[:, 1], e[:, 0]], axis=1).reshape(-1)
+    order = np.argsort(src, kind="stable")
+    counts = np.bincount(src, minlength=nv)
+    start = np.zeros(nv + 1, np.int64)
+    np.cumsum(counts, out=start[1:])
+    return {"vertex_nbr_start": start, "vertex_nbr": dst[order].astype(np.int64)}
+
+
 def _shape_features(s) -> dict:
     """Body-frame features of one shape, with shape-local vertex indices."""
+    if s.kind == "surface":
+        return _surface_features(s)
     verts = np.ascontiguousarray(np.asarray(s.vertices, float).reshape(-1, 3))
     edges = np.asarray(s.edges, np.int64).reshape(-1, 2)
     offsets = np.asarray(s.face_offsets, np.int64)[: s.nf + 1] if s.nf else np.zeros(1, np.int64)
@@ -233,6 +279,67 @@ def assemble_shape_tables(body_shapes) -> dict:
             "shape_face_edge_offset": t["face_edge_offset"]}
 
 
+def surface_tables(body_shapes, feats) -> dict:
+    """The terrain fields of the Geometry (see its comment): the topology and triangle grid
+    of every surface body (mesh_body), neutral values (-1, 0, empty) for every other."""
+    from .mesh_body import mesh_grid, mesh_topology
+    nb = len(body_shapes)
+    body_mesh = np.full(nb, -1, np.int64)
+    shape_rows = {}
+    for b, s in enumerate(body_shapes):
+        if s.kind == "surface":
+            shape_rows.setdefault(id(s), (int(feats["shape_index"][b]), s))
+    ne_shape = feats["shape_edges"].shape[0]
+    nv_shape = feats["shape_vertices"].shape[0]
+    face_edges = np.full(feats["shape_face_edge_offset"].shape[0], -1, np.int64)
+    edge_face = np.full((ne_shape, 2), -1, np.int64)
+    edge_flags = np.zeros(ne_shape, np.int64)
+    vertex_face = np.full(nv_shape, -1, np.int64)
+    vertex_flags = np.zeros(nv_shape, np.int64)
+    edge_opposite = np.full((feats["edges"].shape[0], 2), -1, np.int64)
+    origins, cells, bases, keys, starts, faces = [], [], [0], [], [], []
+    mesh_of_shape = {}
+    entries = 0
+    for row, s in shape_rows.values():
+        topo = mesh_topology(s.vertices, s.face_vertices.reshape(-1, 3))
+        grid = mesh_grid(s.vertices, s.face_vertices.reshape(-1, 3))
+        v0 = int(feats["shape_vert_start"][row])
+        e0 = int(feats["shape_edge_start"][row])
+        f0 = int(feats["shape_face_start"][row])
+        p0 = int(feats["shape_face_poly"][f0])
+        nt = s.nf
+        face_edges[p0:p0 + 3 * nt] = topo.tri_edges.reshape(-1) + e0
+        edge_face[e0:e0 + s.ne] = np.where(topo.edge_faces >= 0, topo.edge_faces + f0, -1)
+        edge_flags[e0:e0 + s.ne] = topo.edge_flags
+        vertex_face[v0:v0 + s.nv] = np.where(topo.vertex_face >= 0, topo.vertex_face + f0, -1)
+        vertex_flags[v0:v0 + s.nv] = topo.vertex_flags
+        mesh_of_shape[id(s)] = (len(origins), topo)
+        origins.append(grid.origin)
+        cells.append(grid.cell)
+        keys.append(grid.keys)
+        starts.append(grid.cell_start[:-1] + entries)
+        faces.append(grid.cell_face)
+        entries += grid.cell_face.shape[0]
+        bases.append(bases[-1] + grid.keys.shape[0])
+    for b, s in enumerate(body_shapes):
+        if id(s) in mesh_of_shape:
+            m, topo = mesh_of_shape[id(s)]
+            body_mesh[b] = m
+            gv0 = int(feats["vert_start"][b])
+            ge0 = int(feats["edge_start"][b])
+            edge_opposite[ge0:ge0 + s.ne] = np.where(topo.edge_opposite >= 0, topo.edge_opposite + gv0, -1)
+    starts.append(np.array([entries], np.int64))
+    return {"body_mesh": body_mesh,
+            "mesh_grid_origin": np.array(origins, float).reshape(-1, 3),
+            "mesh_grid_cell": np.array(cells, float),
+            "mesh_cell_base": np.array(bases, np.int64),
+            "mesh_cell_keys": np.concatenate(keys).astype(np.int64) if keys else np.zeros(0, np.int64),
+            "mesh_cell_start": np.concatenate(starts).astype(np.int64),
+            "mesh_cell_face": np.concatenate(faces).astype(np.int64) if faces else np.zeros(0, np.int64),
+            "shape_face_edges": face_edges, "shape_edge_face": edge_face, "shape_edge_flags": edge_flags,
+            "shape_vertex_face": vertex_face, "shape_vertex_flags": vertex_flags, "edge_opposite": edge_opposite}
+
+
 def build_law(interactions, mat_index: dict) -> Law:
     """Material x material tables of kn, en2, kt = kt_kn * kn and mu (zeros where no pair is given)."""
     nmat = len(mat_index)
@@ -262,6 +369,14 @@ def shape_from_spec(spec) -> "shp.Shape":
 
 
 def _support_shape(sup):
+    if sup.type in ("mesh", "grid"):
+        from .mesh_body import mesh_topology, surface_shape
+        surf = sup.surface
+        if surf is None:
+            raise ValueError(f"support '{sup.name}': the terrain file was not loaded (parse_scenario load_files)")
+        topo = mesh_topology(surf.vertices, surf.triangles)
+        s = surface_shape(sup.name, surf.vertices, surf.triangles, sup.radius, topo)
+        return s, np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0])
     if sup.type == "rectangle":
         s = shp.rectangle_shape(sup.name, sup.origin, sup.u, sup.v, sup.radius)
         return s, np.asarray(s.frame_offset, float), np.array([1.0, 0.0, 0.0, 0.0])
@@ -327,6 +442,8 @@ def build_model(scenario, *, allow_unstable_dt: bool | None = None) -> Model:
 
     feats = assemble_features(body_shapes)
     feats.update(assemble_shape_tables(body_shapes))
+    terrains = tuple(sup.surface for sup in scenario.supports if sup.type in ("mesh", "grid"))
+    feats.update(surface_tables(body_shapes, feats))
     core_radius = np.array([float(np.max(np.linalg.norm(np.asarray(s.vertices, float).reshape(-1, 3),
                                                          axis=1))) if s.nv else 0.0
                             for s in body_shapes])
@@ -353,7 +470,7 @@ def build_model(scenario, *, allow_unstable_dt: bool | None = None) -> Model:
     return Model(scenario=scenario, geometry=geometry, law=law, shapes=shapes_all, body_names=names,
                  body_shape=shape_names, material_names=materials, initial=initial,
                  gravity=np.asarray(sim.gravity, float), time_step=time_step, skin=float(skin),
-                 bodies=placement.bodies, fills=placement.fills)
+                 bodies=placement.bodies, fills=placement.fills, terrains=terrains)
 
 
 class TimeStepError(Exception):

@@ -12,3 +12,16 @@ def lower_bound(sorted_keys, key, lo, hi):
         else:
             hi = mid
     return lo
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def write_group(out_g, g, i, j, key, side, vertex, other, feat_start, feat_stop):
+    """Contact group g's identity, into the rows of out_g (groups.GROUP_ROWS)."""
+    out_g[0, g] = i
+    out_g[1, g] = j
+    out_g[2, g] = key
+    out_g[3, g] = side
+    out_g[4, g] = vertex
+    out_g[5, g] = other
+    out_g[6, g] = feat_start
+    out_g[7, g] = feat_stop

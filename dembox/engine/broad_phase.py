@@ -18,6 +18,8 @@ from numba import njit, prange
 
 from .arrays import lower_bound
 from .detection import closest_feature
+from .listing import to_body
+from .surface import surface_near
 
 #: the bodies' world poses: pos (nb, 3), world_vertices, world_normals, rot (nb, 3, 3)
 Poses = namedtuple("Poses", ["pos", "world_vertices", "world_normals", "rot"])
@@ -66,6 +68,22 @@ def _support_near(i, j, geo, poses, boxes, skin):
         return res[2] < reach
     # the centre projects on no feature (inside a closed support): keep the pair
     return True
+
+
+@njit(cache=True, _nrt=False)
+def _support_touches(i, j, geo, poses, boxes, skin, surf):
+    """_support_near, or for a terrain surface j (surf not None: see groups.surfaces_of)
+    surface.surface_near of i's centre."""
+    if surf is None:
+        return _support_near(i, j, geo, poses, boxes, skin)
+    if geo.body_mesh[j] < 0:
+        return _support_near(i, j, geo, poses, boxes, skin)
+    pos, rot = poses.pos, poses.rot
+    reach = geo.core_radius[i] + geo.radius[i] + geo.radius[j] + skin
+    if rot.shape[0] == 0:           # no rotations given: the surface is unrotated, at the origin
+        return surface_near(pos[i, 0], pos[i, 1], pos[i, 2], j, geo, reach)
+    px, py, pz = to_body(pos[i, 0], pos[i, 1], pos[i, 2], j, pos, rot)
+    return surface_near(px, py, pz, j, geo, reach)
 
 
 @njit(cache=True, _nrt=False, inline='always')
@@ -199,7 +217,7 @@ def _free_pairs_of(i, geo, poses, boxes, grid, skin, out, base):
 
 
 @njit(cache=True, _nrt=False)
-def _pairs_range(geo, poses, boxes, grid, skin, active, out, start, stop):
+def _pairs_range(geo, poses, boxes, grid, skin, active, out, start, stop, surf):
     """Count (out.write False: into out.counts) or write (at out.offsets) the pairs of the
     free bodies start..stop-1."""
     nfree = geo.nfree
@@ -214,7 +232,7 @@ def _pairs_range(geo, poses, boxes, grid, skin, active, out, start, stop):
         if nfree > 1:
             n = _free_pairs_of(i, geo, poses, boxes, grid, skin, out, base)
         for j in range(nfree, nbody):
-            if active[j] != 0 and _support_near(i, j, geo, poses, boxes, skin):
+            if active[j] != 0 and _support_touches(i, j, geo, poses, boxes, skin, surf):
                 if out.write:
                     out.pair_i[base + n] = i
                     out.pair_j[base + n] = j
@@ -224,24 +242,24 @@ def _pairs_range(geo, poses, boxes, grid, skin, active, out, start, stop):
 
 
 @njit(cache=True, parallel=True, _nrt=False)
-def _pairs_parallel(geo, poses, boxes, grid, skin, active, out):
+def _pairs_parallel(geo, poses, boxes, grid, skin, active, out, surf):
     """Count or write (out.write) the pairs of every free body, in chunks of BODY_CHUNK
     bodies, in threads."""
     n = geo.nfree
     for k in prange((n + BODY_CHUNK - 1) // BODY_CHUNK):
         start = np.int64(k) * BODY_CHUNK
-        _pairs_range(geo, poses, boxes, grid, skin, active, out, start, min(n, start + BODY_CHUNK))
+        _pairs_range(geo, poses, boxes, grid, skin, active, out, start, min(n, start + BODY_CHUNK), surf)
 
 
-def _pairs_all(geo, poses, boxes, grid, skin, active, out, parallel):
+def _pairs_all(geo, poses, boxes, grid, skin, active, out, parallel, surf):
     """The pairs of every free body: in threads, or (a serial scene: a few chunks) the
     chunks in turn from here, with no kernel of its own to compile."""
     if parallel:
-        _pairs_parallel(geo, poses, boxes, grid, skin, active, out)
+        _pairs_parallel(geo, poses, boxes, grid, skin, active, out, surf)
         return
     n = int(geo.nfree)
     for start in range(0, n, BODY_CHUNK):
-        _pairs_range(geo, poses, boxes, grid, skin, active, out, start, min(n, start + BODY_CHUNK))
+        _pairs_range(geo, poses, boxes, grid, skin, active, out, start, min(n, start + BODY_CHUNK), surf)
 
 
 def shape_boxes(geo):
@@ -284,13 +302,16 @@ def body_pairs(geo, pos, wv, wn, skin, active, rot=None, parallel=True):
         box_c, box_h = shape_boxes(geo)
     else:
         rot, box_c, box_h = np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros((0, 3))
+    surf = geo.body_mesh if np.any(geo.body_mesh >= 0) else None     # groups.surfaces_of
     poses = Poses(pos, wv, wn, rot)
     boxes = CoreBoxes(use_boxes, box_c, box_h)
     grid = CellGrid(reach, cells, order, sorted_keys)
-    _pairs_all(geo, poses, boxes, grid, skin, active, PairOutput(False, empty, counts, empty, empty), parallel)
+    _pairs_all(geo, poses, boxes, grid, skin, active, PairOutput(False, empty, counts, empty, empty), parallel,
+               surf)
     offsets = np.zeros(nfree + 1, np.int64)
     np.cumsum(counts, out=offsets[1:])
     pair_i = np.empty(int(offsets[nfree]), np.int64)
     pair_j = np.empty(int(offsets[nfree]), np.int64)
-    _pairs_all(geo, poses, boxes, grid, skin, active, PairOutput(True, offsets, counts, pair_i, pair_j), parallel)
+    _pairs_all(geo, poses, boxes, grid, skin, active, PairOutput(True, offsets, counts, pair_i, pair_j), parallel,
+               surf)
     return pair_i, pair_j

@@ -505,8 +505,14 @@ def edge_group_contact(c, g, geo, wv, useful_gap):
     rj = geo.radius[c.body_j[g]]
     rsum = ri + rj
     ok, dist, ax, ay, az, bx, by, bz = edge_edge_contact(c.vertex[g], c.other[g], geo, wv)
-    if ok and c.kind[g] != KIND_NONE and ((ax - bx) * c.normal[g, 0] + (ay - by) * c.normal[g, 1]
-                                          + (az - bz) * c.normal[g, 2]) < 0.0:
+    through = ok and c.kind[g] != KIND_NONE and ((ax - bx) * c.normal[g, 0] + (ay - by) * c.normal[g, 1]
+                                                 + (az - bz) * c.normal[g, 2]) < 0.0
+    if ok and geo.body_mesh[c.body_j[g]] >= 0:
+        # a terrain surface's crest: only along directions leaning away from its triangles
+        s = -1.0 / dist if through else 1.0 / dist
+        ok = surface_edge_accepts(c.other[g], s * (ax - bx), s * (ay - by), s * (az - bz), geo, wv)
+        through = through and ok
+    if through:
         # passed through each other: the previous side, overlap r_i + r_j + distance
         nx, ny, nz = (bx - ax) / dist, (by - ay) / dist, (bz - az) / dist
         h = rsum + dist
@@ -540,6 +546,40 @@ def _in_vertex_region(v, px, py, pz, geo, wv):
         u = geo.vertex_nbr[k]
         if (px - vx) * (wv[u, 0] - vx) + (py - vy) * (wv[u, 1] - vy) + (pz - vz) * (wv[u, 2] - vz) > 0.0:
             return False
+    return True
+
+
+#: the surfaces' cone tests accept a direction up to this sine outside the cone (rounding;
+#: mesh_body.CONE_TOLERANCE)
+CONE_TOLERANCE = 1.0e-9
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def surface_vertex_accepts(w, nx, ny, nz, geo, wv):
+    """Whether a terrain surface's vertex w may touch a face of another body along n (the
+    unit direction from the surface to the other body): w is then the surface's extreme
+    point along n, (u - w) . n <= 0 for its neighbours u (mesh_body)."""
+    wx, wy, wz = wv[w, 0], wv[w, 1], wv[w, 2]
+    for k in range(geo.vertex_nbr_start[w], geo.vertex_nbr_start[w + 1]):
+        u = geo.vertex_nbr[k]
+        dx, dy, dz = wv[u, 0] - wx, wv[u, 1] - wy, wv[u, 2] - wz
+        if dx * nx + dy * ny + dz * nz > CONE_TOLERANCE * math.sqrt(dx * dx + dy * dy + dz * dz):
+            return False
+    return True
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def surface_edge_accepts(e, nx, ny, nz, geo, wv):
+    """Whether a terrain surface's crest edge e may touch an edge of another body along n
+    (unit, from the surface to the other body, perpendicular to e): n leans away from both
+    triangles of the edge, (o - a) . n <= 0 for the vertex o of each off the edge."""
+    a = geo.edges[e, 0]
+    for k in range(2):
+        o = geo.edge_opposite[e, k]
+        if o >= 0:
+            dx, dy, dz = wv[o, 0] - wv[a, 0], wv[o, 1] - wv[a, 1], wv[o, 2] - wv[a, 2]
+            if dx * nx + dy * ny + dz * nz > CONE_TOLERANCE * math.sqrt(dx * dx + dy * dy + dz * dz):
+                return False
     return True
 
 
@@ -654,6 +694,10 @@ def vertex_group_contact(c, feats, g, geo, wv, pos, rot, useful_gap):
                                                              geo, wv):
             # within reach but counted elsewhere: never skipped
             return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -math.inf, False
+    if side == SIDE_VERTEX_OF_J and geo.body_mesh[j] >= 0 and not surface_vertex_accepts(v, -nx, -ny, -nz, geo, wv):
+        # a terrain surface's corner touches a face only where it is the surface's extreme
+        # point along the contact normal: within reach but not a contact, never skipped
+        return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -math.inf, False
     kind = vertex_kind(ftype)
     if side == SIDE_VERTEX_OF_I:
         # n from j's core to the vertex of i

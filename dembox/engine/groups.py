@@ -15,60 +15,16 @@ from numba import njit, prange
 from ..model import Features
 from .detection import (FEATURE_EDGE, FEATURE_FACE, FEATURE_VERTEX, SIDE_EDGE_EDGE, SIDE_VERTEX_OF_I,
                         SIDE_VERTEX_OF_J, segment_distance2)
-from .geometry import closest_on_segment
+from .listing import box_gap2, boxes_apart, core_box, list_shape_features, to_body
 from .records import GroupLists
+from .arrays import write_group
+from .surface import surface_pair_groups
 
 PAIR_CHUNK = 16
 #: the group fields of the scratch and output rows (records.GroupLists order), and the
 #: feature fields (model.Features order)
 GROUP_ROWS = 8
 FEATURE_ROWS = 2
-
-
-@njit(cache=True, _nrt=False, inline='always')
-def _core_box(b, geo):
-    """Body-frame bounding box of body b's core: (lo x, y, z, hi x, y, z)."""
-    bv = geo.shape_vertices
-    s = geo.shape_index[b]
-    v0 = geo.shape_vert_start[s]
-    lx, ly, lz = bv[v0, 0], bv[v0, 1], bv[v0, 2]
-    hx, hy, hz = lx, ly, lz
-    for v in range(v0 + 1, geo.shape_vert_start[s + 1]):
-        lx = min(lx, bv[v, 0])
-        ly = min(ly, bv[v, 1])
-        lz = min(lz, bv[v, 2])
-        hx = max(hx, bv[v, 0])
-        hy = max(hy, bv[v, 1])
-        hz = max(hz, bv[v, 2])
-    return lx, ly, lz, hx, hy, hz
-
-
-@njit(cache=True, _nrt=False, inline='always')
-def _to_body(px, py, pz, b, pos, rot):
-    """World point p in body b's frame: R_b^T (p - x_b)."""
-    dx, dy, dz = px - pos[b, 0], py - pos[b, 1], pz - pos[b, 2]
-    return (rot[b, 0, 0] * dx + rot[b, 1, 0] * dy + rot[b, 2, 0] * dz,
-            rot[b, 0, 1] * dx + rot[b, 1, 1] * dy + rot[b, 2, 1] * dz,
-            rot[b, 0, 2] * dx + rot[b, 1, 2] * dy + rot[b, 2, 2] * dz)
-
-
-@njit(cache=True, _nrt=False, inline='always')
-def _box_gap2(x, y, z, lx, ly, lz, hx, hy, hz):
-    """Squared distance from a point to a box (0 inside): a lower bound of the distance
-    to any convex core that the box bounds."""
-    gx = max(lx - x, 0.0, x - hx)
-    gy = max(ly - y, 0.0, y - hy)
-    gz = max(lz - z, 0.0, z - hz)
-    return gx * gx + gy * gy + gz * gz
-
-
-@njit(cache=True, _nrt=False, inline='always')
-def _boxes_apart(ax, ay, az, cx, cy, cz, lx, ly, lz, hx, hy, hz, reach):
-    """True when the bounding box of segment [a, c] is more than reach from the box
-    [l, h] on some axis: the segment is then farther than reach from anything in the box."""
-    return (min(ax, cx) > hx + reach or max(ax, cx) < lx - reach
-            or min(ay, cy) > hy + reach or max(ay, cy) < ly - reach
-            or min(az, cz) > hz + reach or max(az, cz) < lz - reach)
 
 
 @njit(cache=True, _nrt=False, inline='always')
@@ -80,53 +36,19 @@ def _vertex_groups(src, dst, k_offset, side, i, j, geo, local, reach, write, g_c
     skipped at once; for the others the faces
     (plane distance and distance outside the polygon), edges and vertices of
     dst within reach are listed, as indices into the shape tables."""
-    bv = geo.shape_vertices
     sd = geo.shape_index[dst]
-    lx, ly, lz, hx, hy, hz = _core_box(dst, geo)
+    lx, ly, lz, hx, hy, hz = core_box(dst, geo)
     reach2 = reach * reach
     for k in range(geo.vert_start[src + 1] - geo.vert_start[src]):
         v = geo.vert_start[src] + k
         px, py, pz = local[k, 0], local[k, 1], local[k, 2]
-        if _box_gap2(px, py, pz, lx, ly, lz, hx, hy, hz) >= reach2:
+        if box_gap2(px, py, pz, lx, ly, lz, hx, hy, hz) >= reach2:
             continue
         f0 = f
-        for face in range(geo.shape_face_start[sd], geo.shape_face_start[sd + 1]):
-            margin = abs(px * geo.shape_normals[face, 0] + py * geo.shape_normals[face, 1]
-                         + pz * geo.shape_normals[face, 2] - geo.shape_face_offset[face])
-            if margin >= reach:
-                continue
-            for e in range(geo.shape_face_poly[face], geo.shape_face_poly[face + 1]):
-                out = geo.shape_face_edge_offset[e] - (px * geo.shape_face_edge_normal[e, 0]
-                                                       + py * geo.shape_face_edge_normal[e, 1]
-                                                       + pz * geo.shape_face_edge_normal[e, 2])
-                margin = max(margin, out)
-            if margin < reach:
-                if write and f < f_cap:
-                    out_f[0, f] = FEATURE_FACE
-                    out_f[1, f] = face
-                f += 1
-        for e in range(geo.shape_edge_start[sd], geo.shape_edge_start[sd + 1]):
-            a = geo.shape_edges[e, 0]
-            c = geo.shape_edges[e, 1]
-            t = closest_on_segment(px, py, pz, bv[a, 0], bv[a, 1], bv[a, 2], bv[c, 0], bv[c, 1], bv[c, 2])
-            qx = bv[a, 0] + t * (bv[c, 0] - bv[a, 0]) - px
-            qy = bv[a, 1] + t * (bv[c, 1] - bv[a, 1]) - py
-            qz = bv[a, 2] + t * (bv[c, 2] - bv[a, 2]) - pz
-            if qx * qx + qy * qy + qz * qz < reach2:
-                if write and f < f_cap:
-                    out_f[0, f] = FEATURE_EDGE
-                    out_f[1, f] = e
-                f += 1
-        for w in range(geo.shape_vert_start[sd], geo.shape_vert_start[sd + 1]):
-            qx, qy, qz = bv[w, 0] - px, bv[w, 1] - py, bv[w, 2] - pz
-            if qx * qx + qy * qy + qz * qz < reach2:
-                if write and f < f_cap:
-                    out_f[0, f] = FEATURE_VERTEX
-                    out_f[1, f] = w
-                f += 1
+        f = list_shape_features(px, py, pz, sd, geo, reach, write, f_cap, f, out_f)
         if f > f0:
             if write and g < g_cap:
-                _write_group(out_g, g, i, j, k_offset + k, side, v, -1, f0, f)
+                write_group(out_g, g, i, j, k_offset + k, side, v, -1, f0, f)
             g += 1
     return g, f
 
@@ -136,23 +58,10 @@ def _to_local(src, dst, geo, pos, rot, wv, local, slot):
     """Vertices of body src in body dst's frame, into local[slot]."""
     v0 = geo.vert_start[src]
     for v in range(v0, geo.vert_start[src + 1]):
-        x, y, z = _to_body(wv[v, 0], wv[v, 1], wv[v, 2], dst, pos, rot)
+        x, y, z = to_body(wv[v, 0], wv[v, 1], wv[v, 2], dst, pos, rot)
         local[slot, v - v0, 0] = x
         local[slot, v - v0, 1] = y
         local[slot, v - v0, 2] = z
-
-
-@njit(cache=True, _nrt=False, inline="always")
-def _write_group(out_g, g, i, j, key, side, vertex, other, feat_start, feat_stop):
-    """Group g's identity, into the rows of out_g (GROUP_ROWS)."""
-    out_g[0, g] = i
-    out_g[1, g] = j
-    out_g[2, g] = key
-    out_g[3, g] = side
-    out_g[4, g] = vertex
-    out_g[5, g] = other
-    out_g[6, g] = feat_start
-    out_g[7, g] = feat_stop
 
 
 @njit(cache=True, _nrt=False)
@@ -182,8 +91,8 @@ def pair_groups(i, j, geo, st, skin, local, write, g_cap, f_cap, g, f, out_g, ou
     # tried only if it comes within reach of j's core box, an edge of j only if it
     # comes within reach of i's core box (a bit mask when j has at most 64 edges)
     # and of the edge of i's bounding box.
-    ilx, ily, ilz, ihx, ihy, ihz = _core_box(i, geo)
-    jlx, jly, jlz, jhx, jhy, jhz = _core_box(j, geo)
+    ilx, ily, ilz, ihx, ihy, ihz = core_box(i, geo)
+    jlx, jly, jlz, jhx, jhy, jhz = core_box(j, geo)
     bv = geo.shape_vertices
     sj0 = geo.shape_vert_start[geo.shape_index[j]] - vj0     # body j's vertex v is shape vertex sj0 + v
     ej0 = geo.edge_start[j]
@@ -193,7 +102,7 @@ def pair_groups(i, j, geo, st, skin, local, write, g_cap, f_cap, g, f, out_g, ou
         for eb in range(ej0, geo.edge_start[j + 1]):
             u = geo.edges[eb, 0] - vj0
             w = geo.edges[eb, 1] - vj0
-            if not _boxes_apart(local[1, u, 0], local[1, u, 1], local[1, u, 2],
+            if not boxes_apart(local[1, u, 0], local[1, u, 1], local[1, u, 2],
                                 local[1, w, 0], local[1, w, 1], local[1, w, 2],
                                 ilx, ily, ilz, ihx, ihy, ihz, reach):
                 mask |= 1 << (eb - ej0)
@@ -205,7 +114,7 @@ def pair_groups(i, j, geo, st, skin, local, write, g_cap, f_cap, g, f, out_g, ou
         w = geo.edges[ea, 1] - vi0
         ax, ay, az = local[0, u, 0], local[0, u, 1], local[0, u, 2]
         cx, cy, cz = local[0, w, 0], local[0, w, 1], local[0, w, 2]
-        if _boxes_apart(ax, ay, az, cx, cy, cz, jlx, jly, jlz, jhx, jhy, jhz, reach):
+        if boxes_apart(ax, ay, az, cx, cy, cz, jlx, jly, jlz, jhx, jhy, jhz, reach):
             continue
         for eb in range(ej0, geo.edge_start[j + 1]):
             if use_mask:
@@ -214,7 +123,7 @@ def pair_groups(i, j, geo, st, skin, local, write, g_cap, f_cap, g, f, out_g, ou
             else:
                 u = geo.edges[eb, 0] - vj0
                 w = geo.edges[eb, 1] - vj0
-                if _boxes_apart(local[1, u, 0], local[1, u, 1], local[1, u, 2],
+                if boxes_apart(local[1, u, 0], local[1, u, 1], local[1, u, 2],
                                 local[1, w, 0], local[1, w, 1], local[1, w, 2],
                                 ilx, ily, ilz, ihx, ihy, ihz, reach):
                     continue
@@ -222,19 +131,32 @@ def pair_groups(i, j, geo, st, skin, local, write, g_cap, f_cap, g, f, out_g, ou
             b1 = geo.edges[eb, 1] + sj0
             b0x, b0y, b0z = bv[b0, 0], bv[b0, 1], bv[b0, 2]
             b1x, b1y, b1z = bv[b1, 0], bv[b1, 1], bv[b1, 2]
-            if _boxes_apart(ax, ay, az, cx, cy, cz, min(b0x, b1x), min(b0y, b1y), min(b0z, b1z),
+            if boxes_apart(ax, ay, az, cx, cy, cz, min(b0x, b1x), min(b0y, b1y), min(b0z, b1z),
                             max(b0x, b1x), max(b0y, b1y), max(b0z, b1z), reach):
                 continue
             if segment_distance2(ax, ay, az, cx, cy, cz, b0x, b0y, b0z, b1x, b1y, b1z) < reach2:
                 if write and g < g_cap:
-                    _write_group(out_g, g, i, j, nvi + nvj + (ea - geo.edge_start[i]) * nej + (eb - ej0),
+                    write_group(out_g, g, i, j, nvi + nvj + (ea - geo.edge_start[i]) * nej + (eb - ej0),
                                  SIDE_EDGE_EDGE, ea, eb, f, f)
                 g += 1
     return g, f
 
 
 @njit(cache=True, _nrt=False)
-def _groups_chunk(geo, st, skin, pair_i, pair_j, k, local, g_cap_chunk, f_cap_chunk, counts, overflow, sg, sf):
+def _groups_of_pair(i, j, geo, st, skin, local, write, g_cap, f_cap, g, f, out_g, out_f, surf):
+    """pair_groups, or surface.surface_pair_groups when j is a terrain surface.  surf: None
+    in a scene without surfaces (Numba then compiles no surface code: the branch is pruned
+    on the argument's type), else any array."""
+    if surf is None:
+        return pair_groups(i, j, geo, st, skin, local, write, g_cap, f_cap, g, f, out_g, out_f)
+    if geo.body_mesh[j] >= 0:
+        return surface_pair_groups(i, j, geo, st, skin, local, write, g_cap, f_cap, g, f, out_g, out_f)
+    return pair_groups(i, j, geo, st, skin, local, write, g_cap, f_cap, g, f, out_g, out_f)
+
+
+@njit(cache=True, _nrt=False)
+def _groups_chunk(geo, st, skin, pair_i, pair_j, k, local, g_cap_chunk, f_cap_chunk, counts, overflow, sg, sf,
+                  surf):
     """Groups of the pairs of chunk k, written into the chunk's own slice of the scratch
     sg / sf (g_cap_chunk groups, f_cap_chunk features); counts[0, p], counts[1, p]: the
     groups and features of pair p; overflow[k] = 1 if they do not fit."""
@@ -245,7 +167,7 @@ def _groups_chunk(geo, st, skin, pair_i, pair_j, k, local, g_cap_chunk, f_cap_ch
     g_end = g + g_cap_chunk
     f_end = f + f_cap_chunk
     for p in range(start, stop):
-        g1, f1 = pair_groups(pair_i[p], pair_j[p], geo, st, skin, local, True, g_end, f_end, g, f, sg, sf)
+        g1, f1 = _groups_of_pair(pair_i[p], pair_j[p], geo, st, skin, local, True, g_end, f_end, g, f, sg, sf, surf)
         counts[0, p] = g1 - g
         counts[1, p] = f1 - f
         g = g1
@@ -255,7 +177,7 @@ def _groups_chunk(geo, st, skin, pair_i, pair_j, k, local, g_cap_chunk, f_cap_ch
 
 @njit(cache=True, _nrt=False)
 def _place_chunk(geo, st, skin, pair_i, pair_j, k, local, g_cap_chunk, f_cap_chunk, overflow, g_off, f_off, sg, sf,
-                 out_g, out_f):
+                 out_g, out_f, surf):
     """Chunk k's groups at their final offsets: copied from the scratch, or, if they
     overflowed it, computed again in place.  sg / out_g: the GROUP_ROWS group fields as
     rows; sf / out_f: the FEATURE_ROWS feature fields."""
@@ -265,8 +187,8 @@ def _place_chunk(geo, st, skin, pair_i, pair_j, k, local, g_cap_chunk, f_cap_chu
         # (the caps: the output's sizes, which the counts fit; not constants, which Numba
         # would compile pair_groups again for)
         for p in range(start, stop):
-            pair_groups(pair_i[p], pair_j[p], geo, st, skin, local, True, out_g.shape[1], out_f.shape[1], g_off[p],
-                        f_off[p], out_g, out_f)
+            _groups_of_pair(pair_i[p], pair_j[p], geo, st, skin, local, True, out_g.shape[1], out_f.shape[1],
+                            g_off[p], f_off[p], out_g, out_f, surf)
         return
     n_g = g_off[stop] - g_off[start]
     n_f = f_off[stop] - f_off[start]
@@ -284,18 +206,25 @@ def _place_chunk(geo, st, skin, pair_i, pair_j, k, local, g_cap_chunk, f_cap_chu
 
 
 @njit(cache=True, parallel=True, _nrt=False)
-def _groups_to_scratch(geo, st, skin, pair_i, pair_j, local, g_cap_chunk, f_cap_chunk, counts, overflow, sg, sf):
+def _groups_to_scratch(geo, st, skin, pair_i, pair_j, local, g_cap_chunk, f_cap_chunk, counts, overflow, sg, sf,
+                       surf):
     for k in prange(overflow.shape[0]):
         _groups_chunk(geo, st, skin, pair_i, pair_j, np.int64(k), local[k], g_cap_chunk, f_cap_chunk, counts, overflow,
-                      sg, sf)
+                      sg, sf, surf)
 
 
 @njit(cache=True, parallel=True, _nrt=False)
 def _place_groups(geo, st, skin, pair_i, pair_j, local, g_cap_chunk, f_cap_chunk, overflow, g_off, f_off, sg, sf,
-                  out_g, out_f):
+                  out_g, out_f, surf):
     for k in prange(overflow.shape[0]):
         _place_chunk(geo, st, skin, pair_i, pair_j, np.int64(k), local[k], g_cap_chunk, f_cap_chunk, overflow, g_off,
-                     f_off, sg, sf, out_g, out_f)
+                     f_off, sg, sf, out_g, out_f, surf)
+
+
+def surfaces_of(geo):
+    """The `surf` argument of the listing kernels: None in a scene without terrain
+    surfaces (no surface code compiled), else geo.body_mesh."""
+    return geo.body_mesh if np.any(geo.body_mesh >= 0) else None
 
 
 class GroupWorkspace:
@@ -336,7 +265,10 @@ def build_groups(geo, st, skin, pair_i, pair_j, workspace=None, parallel=True) -
     ws = workspace if workspace is not None else GroupWorkspace()
     npairs = pair_i.shape[0]
     n_chunks = (npairs + PAIR_CHUNK - 1) // PAIR_CHUNK
-    max_nv = int(np.max(np.diff(geo.vert_start))) if geo.vert_start.shape[0] > 1 else 1
+    # (a terrain surface's vertices are never put in local: the largest convex body's count)
+    nv_body = np.diff(geo.vert_start)
+    surf = surfaces_of(geo)
+    max_nv = max(1, int(np.max(nv_body[geo.body_mesh < 0], initial=1)))
     local = np.empty((n_chunks, 2, max_nv, 3))
     counts = np.zeros((2, npairs), np.int64)
     overflow = np.zeros(n_chunks, np.int64)
@@ -344,10 +276,10 @@ def build_groups(geo, st, skin, pair_i, pair_j, workspace=None, parallel=True) -
     # in threads, or (a serial scene: a few chunks) the chunks in turn from here, with no
     # kernel of its own to compile
     if parallel:
-        _groups_to_scratch(geo, st, skin, pair_i, pair_j, local, g_cap, f_cap, counts, overflow, sg, sf)
+        _groups_to_scratch(geo, st, skin, pair_i, pair_j, local, g_cap, f_cap, counts, overflow, sg, sf, surf)
     else:
         for k in range(n_chunks):
-            _groups_chunk(geo, st, skin, pair_i, pair_j, k, local[k], g_cap, f_cap, counts, overflow, sg, sf)
+            _groups_chunk(geo, st, skin, pair_i, pair_j, k, local[k], g_cap, f_cap, counts, overflow, sg, sf, surf)
     g_off = np.zeros(npairs + 1, np.int64)
     f_off = np.zeros(npairs + 1, np.int64)
     np.cumsum(counts[0], out=g_off[1:])
@@ -357,11 +289,12 @@ def build_groups(geo, st, skin, pair_i, pair_j, workspace=None, parallel=True) -
     out_g = np.empty((GROUP_ROWS, G), np.int64)
     out_f = np.empty((FEATURE_ROWS, F), np.int64)
     if parallel:
-        _place_groups(geo, st, skin, pair_i, pair_j, local, g_cap, f_cap, overflow, g_off, f_off, sg, sf, out_g, out_f)
+        _place_groups(geo, st, skin, pair_i, pair_j, local, g_cap, f_cap, overflow, g_off, f_off, sg, sf, out_g, out_f,
+                      surf)
     else:
         for k in range(n_chunks):
             _place_chunk(geo, st, skin, pair_i, pair_j, k, local[k], g_cap, f_cap, overflow, g_off, f_off, sg, sf,
-                         out_g, out_f)
+                         out_g, out_f, surf)
     ws.adapt(npairs, G, F)
     return GroupLists(*out_g, features=Features(ftype=out_f[0], findex=out_f[1]))
 

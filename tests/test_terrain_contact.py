@@ -1,0 +1,221 @@
+"""Contact with triangulated terrain (issue 17, docs/terrain.md): a block meets a surface
+of many triangles exactly as it meets one plane where the triangles are coplanar, and a
+real crest with its true normal.  Reference values: the analytic sliding acceleration,
+the weight, and the same scene on rectangles (an independent code path: the convex
+rectangle support of the paper's device)."""
+import math
+
+import numpy as np
+import pytest
+
+from dembox.engine.simulation import Simulation
+from dembox.model import build_model
+from dembox.scenario import parse_scenario
+
+from terrain_helpers import rectangle_as_triangles, surface, with_surface
+
+G = 9.81
+MU = 0.46
+SCENE = """
+format = 1
+[simulation]
+dt = 1.0e-5
+duration = 2.0
+gravity = [0.0, -9.81, 0.0]
+seed = 1
+[output]
+file = "x.h5"
+snapshot_every = 0.01
+checkpoint_every = 1.0
+[materials.brick]
+density = 1700.0
+[materials.forex]
+density = 1400.0
+[[interactions]]
+pair = ["brick", "forex"]
+kn = 1.0e5
+en2 = 0.53
+kt_kn = 0.42
+mu = 0.46
+[shapes.brick]
+type = "box"
+size = [0.031, 0.008, 0.015]
+radius = 0.001
+[[bodies]]
+shape = "brick"
+material = "brick"
+position = {position}
+orientation_deg = {orientation}
+[[supports]]
+name = "ground"
+type = "rectangle"
+material = "forex"
+origin = {origin}
+u = {u}
+v = {v}
+radius = 0.001
+"""
+
+
+def _incline(theta_deg, x0=0.0):
+    """A brick lying flat on the plane through the origin descending along +x at theta,
+    its core 2 mm (the two radii) above the plane's core: (scenario, u, v, origin, n)."""
+    th = math.radians(theta_deg)
+    down = np.array([math.cos(th), -math.sin(th), 0.0])
+    n = np.array([math.sin(th), math.cos(th), 0.0])
+    origin = -0.5 * down - np.array([0.0, 0.0, 0.15])
+    u = 1.0 * down
+    v = np.array([0.0, 0.0, 0.3])
+    pos = x0 * down + (0.003 + 0.002) * n
+    def arr(x):
+        return "[" + ", ".join(repr(float(c)) for c in x) + "]"
+    text = SCENE.format(position=arr(pos), orientation=arr([0.0, 0.0, -theta_deg]), origin=arr(origin), u=arr(u),
+                        v=arr(v))
+    return parse_scenario(text), origin, u, v, down
+
+
+def _run(scenario, steps, every):
+    sim = Simulation(build_model(scenario))
+    sim.initialise()
+    out = []
+    for _ in range(steps // every):
+        sim.advance(every)
+        out.append((sim.time, sim.state.pos[0].copy(), sim.state.vel[0].copy()))
+    return sim, out
+
+
+def _random_triangles(origin, u, v, n=(16, 10), seed=3):
+    P, T = rectangle_as_triangles(origin, u, v, n[0], n[1], jitter=0.3, seed=seed)
+    return surface("ground", P, T, 0.001)
+
+
+def test_brick_slides_down_a_plane_of_random_triangles_as_on_one_plane():
+    """30 deg, mu = 0.46 < tan 30: a = g (sin - mu cos) within 1 %, and the velocity along
+    the slope is that of the same slide on one rectangle within 1e-6 m/s at every sample
+    (no jump at the edge crossings: its four bottom corners cross about 25 triangle edges
+    over its 12 cm path)."""
+    sc, origin, u, v, down = _incline(30.0, x0=-0.3)
+    surf = _random_triangles(origin, u, v, n=(40, 12))         # 960 triangles, 2.5 cm along the slope
+    assert surf.n_triangles == 960
+    steps, every = 50000, 500                                  # 0.5 s
+    _, plane = _run(sc, steps, every)
+    _, tri = _run(with_surface(sc, "ground", surf), steps, every)
+    t = np.array([r[0] for r in tri])
+    v_tri = np.array([r[2] @ down for r in tri])
+    v_plane = np.array([r[2] @ down for r in plane])
+    assert np.max(np.abs(v_tri - v_plane)) < 1e-6
+    late = t > 0.05                                            # past the settling of the first contact
+    a = np.polyfit(t[late], v_tri[late], 1)[0]
+    expected = G * (math.sin(math.radians(30)) - MU * math.cos(math.radians(30)))
+    assert abs(a / expected - 1.0) < 0.01, (a, expected)
+    # steady sliding: the velocity is linear in time (no step at any crossing)
+    resid = v_tri[late] - np.polyval(np.polyfit(t[late], v_tri[late], 1), t[late])
+    assert np.max(np.abs(resid)) < 1e-3 * v_tri[-1]
+    travelled = (tri[-1][1] - tri[0][1]) @ down
+    assert travelled > 0.1
+
+
+def test_brick_sticks_on_a_plane_of_random_triangles_below_the_friction_angle():
+    """20 deg, mu = 0.46 > tan 20: the brick stays (creep below 1 um over 1 s)."""
+    sc, origin, u, v, down = _incline(20.0)
+    sim, out = _run(with_surface(sc, "ground", _random_triangles(origin, u, v)), 150000, 50000)
+    x = [r[1] @ down for r in out]           # t = 0.5, 1.0, 1.5 s
+    assert abs(x[2] - x[0]) < 1e-6, x
+
+
+def test_brick_across_a_shared_edge_weighs_its_weight_with_the_contacts_of_one_rectangle():
+    """A brick at rest across the diagonal of a square of two triangles: sum of the
+    normal forces = m g within 1e-6, as many contacts as on the rectangle (its four bottom
+    corners)."""
+    sc, origin, u, v, down = _incline(0.0, x0=0.0)
+    # the shared edge (the square's diagonal) runs under the brick's centre
+    P = np.array([origin, origin + u, origin + u + v, origin + v])
+    P[:, 2] -= 0.0
+    surf = surface("ground", np.array([[-0.3, 0.0, -0.3], [0.3, 0.0, -0.3], [0.3, 0.0, 0.3], [-0.3, 0.0, 0.3]]),
+                   np.array([[0, 1, 2], [0, 2, 3]]), 0.001)
+    results = []
+    for scene in (sc, with_surface(sc, "ground", surf)):
+        sim, _ = _run(scene, 60000, 60000)                     # 0.6 s: at rest
+        c = sim.contacts()
+        fn = float(np.sum(c["fn"] * c["normal"][:, 1]))
+        mg = float(sim.model.geometry.mass[0]) * G
+        assert abs(fn / mg - 1.0) < 1e-6, (fn, mg)
+        results.append((sim.n_contacts, fn))
+    assert results[0][0] == results[1][0] == 4
+
+
+def test_brick_drop_on_a_two_triangle_floor_reproduces_the_rectangle():
+    """scenarios/brick_drop.toml's floor as two triangles: the peak height after the first
+    rebound within 0.1 % of the rectangle's."""
+    from pathlib import Path
+
+    from dembox.scenario import load_scenario
+    sc = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "brick_drop.toml")
+    P = np.array([[-1.0, 0.0, -1.0], [1.0, 0.0, -1.0], [1.0, 0.0, 1.0], [-1.0, 0.0, 1.0]])
+    surf = surface("floor", P, np.array([[0, 1, 2], [0, 2, 3]]), 0.001)
+    peaks = []
+    for scene in (sc, with_surface(sc, "floor", surf)):
+        sim = Simulation(build_model(scene))
+        sim.initialise()
+        y, vy = [], []
+        for _ in range(32000 // 50):
+            sim.advance(50)
+            y.append(sim.state.pos[0, 1])
+            vy.append(sim.state.vel[0, 1])
+        y, vy = np.array(y), np.array(vy)
+        first_up = np.argmax(vy > 0)                       # after the first impact
+        later = np.arange(y.shape[0]) > first_up
+        top = np.flatnonzero(later & (np.roll(vy, 1) > 0) & (vy <= 0))[0]
+        peaks.append(y[top])
+    assert abs(peaks[1] / peaks[0] - 1.0) < 1e-3, peaks
+
+
+def _crest_surface(theta_deg=30.0, nx=6, nz=4):
+    """A horizontal plane for x < 0 and a plane descending at theta for x > 0 (a convex
+    crest of 180 - theta deg along z at x = 0), each a grid of triangles."""
+    th = math.radians(theta_deg)
+    a, ta = rectangle_as_triangles([-0.3, 0.0, -0.15], [0.3, 0.0, 0.0], [0.0, 0.0, 0.3], nx, nz)
+    b, tb = rectangle_as_triangles([0.0, 0.0, -0.15], [0.3 * math.cos(th), -0.3 * math.sin(th), 0.0],
+                                   [0.0, 0.0, 0.3], nx, nz)
+    P = np.concatenate([a, b])
+    T = np.concatenate([ta, tb + a.shape[0]])
+    # merge the crest's duplicated vertices
+    key, inverse = np.unique(np.round(P, 12), axis=0, return_inverse=True)
+    return surface("ground", key, inverse.reshape(-1)[T], 0.001)
+
+
+def test_brick_sliding_over_a_crest_meets_the_crest_normal_and_keeps_its_energy_budget():
+    """A brick pushed at 1 m/s on the horizontal plane slides over a 150 deg crest onto the
+    30 deg slope: while it crosses, every contact normal lies in the crest's cone (between
+    the two planes' normals), some contact is on the crest itself (a vertex-edge or
+    edge-edge contact), and KE + PE + elastic + dissipated stays within 1e-3 of the start."""
+    th = math.radians(30.0)
+    sc, origin, u, v, down = _incline(0.0, x0=-0.04)
+    surf = _crest_surface()
+    import dataclasses
+    bodies = (dataclasses.replace(sc.bodies[0], velocity=(1.0, 0.0, 0.0)),)
+    sc = dataclasses.replace(sc, bodies=bodies)
+    scene = with_surface(sc, "ground", surf)
+    sim = Simulation(build_model(scene))
+    sim.initialise()
+    e0 = sim.energies()
+    n_a = np.array([0.0, 1.0, 0.0])
+    n_b = np.array([math.sin(th), math.cos(th), 0.0])
+    crest_contacts = 0
+    worst_budget = 0.0
+    for _ in range(300):                                  # 0.3 s
+        sim.advance(100)
+        c = sim.contacts()
+        for k in range(c["kind"].shape[0]):
+            n = c["normal"][k]
+            # in the cone spanned by n_a and n_b: n = alpha n_a + beta n_b, alpha, beta >= 0
+            m = np.linalg.lstsq(np.stack([n_a, n_b], 1), n, rcond=None)[0]
+            assert m.min() > -1e-6 and np.linalg.norm(np.stack([n_a, n_b], 1) @ m - n) < 1e-6, n
+            if m.min() > 1e-3 and c["kind"][k] in (2, 3):
+                crest_contacts += 1
+        e = sim.energies()
+        worst_budget = max(worst_budget, abs(e["total"] - e0["total"]))
+    assert crest_contacts > 0
+    assert sim.state.pos[0, 0] > 0.05 and sim.state.pos[0, 1] < 0.0    # it went over
+    scale = e0["kinetic"] + float(sim.model.geometry.mass[0]) * G * 0.05
+    assert worst_budget < 1e-3 * scale, (worst_budget, scale)
