@@ -36,21 +36,23 @@ Geometry = namedtuple("Geometry", [
     # surfaces); shape_edge_face (ne, 2) the shape faces on either side, shape_edge_flags
     # (mesh_body.EDGE_*), shape_vertex_face the lowest face using each vertex, shape_vertex_flags
     # (mesh_body.VERTEX_*); edge_opposite (global edges, 2): the global vertex of each
-    # adjacent triangle off the edge (the crest cone test; -1: none or not a surface)
+    # adjacent triangle off the edge (the crest cone test; -1: none or not a surface);
+    # shape_face_material: each surface triangle's material index (-1 off surfaces)
     "body_mesh", "mesh_grid_origin", "mesh_grid_cell", "mesh_cell_base", "mesh_cell_keys", "mesh_cell_start",
     "mesh_cell_face", "shape_face_edges", "shape_edge_face", "shape_edge_flags", "shape_vertex_face",
-    "shape_vertex_flags", "edge_opposite"])
+    "shape_vertex_flags", "edge_opposite", "shape_face_material"])
 Law = namedtuple("Law", ["kn", "en2", "kt", "mu"])
 State = namedtuple("State", [
     "pos", "quat", "vel", "angvel", "angvel_half", "angmom", "acc", "angacc", "force", "torque",
     "rot", "world_vertices", "world_normals"])
 #: contact groups: one per vertex of a body near another body, one per close edge pair
 #: (topology from the Verlet list, force history, this step's force, cumulative dissipation,
-#: the gap bound of the skipping, the cumulative elastic energy added by take-overs)
+#: the gap bound of the skipping, the cumulative elastic energy added by take-overs, the
+#: material of j's side of the last contact when j is a terrain surface, -1 otherwise)
 Contacts = namedtuple("Contacts", [
     "body_i", "body_j", "key", "side", "vertex", "other", "feat_start", "feat_stop",
     "kind", "fn", "ft", "overlap", "point", "normal", "force", "diss_normal", "diss_friction", "gap_ref",
-    "added_handover"])
+    "added_handover", "material"])
 #: the candidate features of the other body listed for each vertex group
 Features = namedtuple("Features", ["ftype", "findex"])
 #: the contact groups in blocks of one (body_i, body_j) each (the groups are sorted by
@@ -279,9 +281,10 @@ def assemble_shape_tables(body_shapes) -> dict:
             "shape_face_edge_offset": t["face_edge_offset"]}
 
 
-def surface_tables(body_shapes, feats) -> dict:
+def surface_tables(body_shapes, feats, face_materials=None) -> dict:
     """The terrain fields of the Geometry (see its comment): the topology and triangle grid
-    of every surface body (mesh_body), neutral values (-1, 0, empty) for every other."""
+    of every surface body (mesh_body), neutral values (-1, 0, empty) for every other.
+    face_materials: id(shape) -> (nt,) material indices of each surface's triangles."""
     from .mesh_body import mesh_grid, mesh_topology
     nb = len(body_shapes)
     body_mesh = np.full(nb, -1, np.int64)
@@ -297,8 +300,10 @@ def surface_tables(body_shapes, feats) -> dict:
     vertex_face = np.full(nv_shape, -1, np.int64)
     vertex_flags = np.zeros(nv_shape, np.int64)
     edge_opposite = np.full((feats["edges"].shape[0], 2), -1, np.int64)
+    face_material = np.full(feats["shape_face_offset"].shape[0], -1, np.int64)
     origins, cells, bases, keys, starts, faces = [], [], [0], [], [], []
     mesh_of_shape = {}
+    materials_of_shape = face_materials or {}
     entries = 0
     for row, s in shape_rows.values():
         topo = mesh_topology(s.vertices, s.face_vertices.reshape(-1, 3))
@@ -313,6 +318,7 @@ def surface_tables(body_shapes, feats) -> dict:
         edge_flags[e0:e0 + s.ne] = topo.edge_flags
         vertex_face[v0:v0 + s.nv] = np.where(topo.vertex_face >= 0, topo.vertex_face + f0, -1)
         vertex_flags[v0:v0 + s.nv] = topo.vertex_flags
+        face_material[f0:f0 + nt] = materials_of_shape[id(s)]
         mesh_of_shape[id(s)] = (len(origins), topo)
         origins.append(grid.origin)
         cells.append(grid.cell)
@@ -337,7 +343,8 @@ def surface_tables(body_shapes, feats) -> dict:
             "mesh_cell_start": np.concatenate(starts).astype(np.int64),
             "mesh_cell_face": np.concatenate(faces).astype(np.int64) if faces else np.zeros(0, np.int64),
             "shape_face_edges": face_edges, "shape_edge_face": edge_face, "shape_edge_flags": edge_flags,
-            "shape_vertex_face": vertex_face, "shape_vertex_flags": vertex_flags, "edge_opposite": edge_opposite}
+            "shape_vertex_face": vertex_face, "shape_vertex_flags": vertex_flags, "edge_opposite": edge_opposite,
+            "shape_face_material": face_material}
 
 
 def build_law(interactions, mat_index: dict) -> Law:
@@ -443,7 +450,10 @@ def build_model(scenario, *, allow_unstable_dt: bool | None = None) -> Model:
     feats = assemble_features(body_shapes)
     feats.update(assemble_shape_tables(body_shapes))
     terrains = tuple(sup.surface for sup in scenario.supports if sup.type in ("mesh", "grid"))
-    feats.update(surface_tables(body_shapes, feats))
+    face_materials = {id(support_shapes[sup.name]): np.array([mat_index[m] for m in sup.surface.materials],
+                                                              np.int64)[sup.surface.material]
+                      for sup in scenario.supports if sup.type in ("mesh", "grid")}
+    feats.update(surface_tables(body_shapes, feats, face_materials))
     core_radius = np.array([float(np.max(np.linalg.norm(np.asarray(s.vertices, float).reshape(-1, 3),
                                                          axis=1))) if s.nv else 0.0
                             for s in body_shapes])
@@ -590,9 +600,18 @@ def critical_step(geometry: Geometry, law: Law, body_shapes) -> StepLimit:
             idx = np.flatnonzero(fmat == m)
             second = int(idx[1]) if idx.size > 1 else -1
             classes.append((int(m), 1.0 / min(geometry.mass[b] for b in idx), int(idx[0]), second))
-        smats = mats[nfree:]
+        # the supports' materials, with those of every terrain surface's triangles
+        smats = list(mats[nfree:])
+        sbody = list(range(nfree, nbody))
+        for b in np.flatnonzero(np.asarray(geometry.body_mesh) >= 0):
+            s = int(geometry.shape_index[b])
+            fm = geometry.shape_face_material[geometry.shape_face_start[s]:geometry.shape_face_start[s + 1]]
+            for m in np.unique(fm[fm >= 0]):
+                smats.append(int(m))
+                sbody.append(int(b))
+        smats = np.array(smats, np.int64)
         for m in np.unique(smats):
-            classes.append((int(m), 0.0, nfree + int(np.flatnonzero(smats == m)[0]), -1))
+            classes.append((int(m), 0.0, int(sbody[int(np.flatnonzero(smats == m)[0])]), -1))
         nc = len(classes)
         w2 = np.zeros((nfree, nc))
         kc = np.zeros((nfree, nc))

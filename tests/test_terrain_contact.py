@@ -219,3 +219,29 @@ def test_brick_sliding_over_a_crest_meets_the_crest_normal_and_keeps_its_energy_
     assert sim.state.pos[0, 0] > 0.05 and sim.state.pos[0, 1] < 0.0    # it went over
     scale = e0["kinetic"] + float(sim.model.geometry.mass[0]) * G * 0.05
     assert worst_budget < 1e-3 * scale, (worst_budget, scale)
+
+
+def test_each_triangle_has_its_own_material():
+    """A 30 deg plane of two regions, forex (mu 0.46) up the slope and a slippery material
+    (mu 0.10) below: the brick slides at g (sin - mu cos) of the region under it, within
+    1 %, both in one run (per-triangle materials of one surface, docs/terrain.md)."""
+    import dataclasses
+
+    from dembox.scenario.model import Interaction, Material
+    sc, origin, u, v, down = _incline(30.0, x0=-0.35)
+    sc = dataclasses.replace(
+        sc, materials={**sc.materials, "ice": Material("ice", 900.0)},
+        interactions=sc.interactions + (Interaction(("brick", "ice"), 1.0e5, 0.53, 0.42, 0.10),))
+    P, T = rectangle_as_triangles(origin, u, v, 40, 12, jitter=0.3, seed=5)
+    surf = surface("ground", P, T, 0.001)
+    centre_along = (P[T].mean(axis=1) - origin) @ down
+    surf = dataclasses.replace(surf, materials=("forex", "ice"), material=(centre_along > 0.25).astype(np.int64))
+    _, out = _run(with_surface(sc, "ground", surf), 70000, 500)
+    t = np.array([r[0] for r in out])
+    x = np.array([(r[1] - origin) @ down for r in out])
+    vel = np.array([r[2] @ down for r in out])
+    for mu, where in ((MU, (t > 0.05) & (x < 0.25 - 0.02)), (0.10, x > 0.25 + 0.02)):
+        assert np.count_nonzero(where) > 10
+        a = np.polyfit(t[where], vel[where], 1)[0]
+        expected = G * (math.sin(math.radians(30)) - mu * math.cos(math.radians(30)))
+        assert abs(a / expected - 1.0) < 0.01, (mu, a, expected)

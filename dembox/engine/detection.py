@@ -486,7 +486,9 @@ def edge_interior_margin(ea, eb, geo, wv):
 
 @njit(cache=True, _nrt=False, inline='always')
 def edge_group_contact(c, g, geo, wv, useful_gap):
-    """Edge-edge group g now: (kind, overlap, point, normal, gap, lost), kind 0 when apart.
+    """Edge-edge group g now: (kind, overlap, point, normal, gap, lost, material), kind 0 when
+    apart; material: that of the feature of j touched when j is a terrain surface (its
+    triangles may differ), else -1 (j's own).
 
     gap: when apart, a relative travel of the two bodies (the growth of the pair's
     odometer, loop._apart_limit) below which the group stays apart, if it exceeds
@@ -528,13 +530,15 @@ def edge_group_contact(c, g, geo, wv, useful_gap):
         if gap <= useful_gap:
             gap = -math.inf
         lost = c.kind[g] != KIND_NONE and c.overlap[g] > rsum
-        return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, gap, lost
+        return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, gap, lost, -1
     else:
         nx, ny, nz = (ax - bx) / dist, (ay - by) / dist, (az - bz) / dist
         h = rsum - dist
     return (KIND_EDGE_EDGE, h,
             0.5 * ((ax - ri * nx) + (bx + rj * nx)), 0.5 * ((ay - ri * ny) + (by + rj * ny)),
-            0.5 * ((az - ri * nz) + (bz + rj * nz)), nx, ny, nz, -math.inf, False)
+            0.5 * ((az - ri * nz) + (bz + rj * nz)), nx, ny, nz, -math.inf, False,
+            surface_material(geo, c.body_j[g], FEATURE_EDGE, c.other[g] - geo.edge_start[c.body_j[g]]
+                             + geo.shape_edge_start[geo.shape_index[c.body_j[g]]]))
 
 
 @njit(cache=True, inline="always", _nrt=False)
@@ -547,6 +551,20 @@ def _in_vertex_region(v, px, py, pz, geo, wv):
         if (px - vx) * (wv[u, 0] - vx) + (py - vy) * (wv[u, 1] - vy) + (pz - vz) * (wv[u, 2] - vz) > 0.0:
             return False
     return True
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def surface_material(geo, j, ftype, feat):
+    """The material of feature feat (a shape-table row of type ftype) of body j when j is
+    a terrain surface: its triangle's, an edge's or vertex's lowest triangle's; -1 for
+    any other body (the body's material)."""
+    if geo.body_mesh[j] < 0:
+        return -1
+    if ftype == FEATURE_FACE:
+        return geo.shape_face_material[feat]
+    if ftype == FEATURE_EDGE:
+        return geo.shape_face_material[geo.shape_edge_face[feat, 0]]
+    return geo.shape_face_material[geo.shape_vertex_face[feat]]
 
 
 #: the surfaces' cone tests accept a direction up to this sine outside the cone (rounding;
@@ -590,7 +608,8 @@ DEEP_ALIGNED = 0.5
 
 @njit(cache=True, _nrt=False, inline='always')
 def vertex_group_contact(c, feats, g, geo, wv, pos, rot, useful_gap):
-    """Vertex group g now: (kind, overlap, point, normal, gap, lost), kind 0 when apart.
+    """Vertex group g now: (kind, overlap, point, normal, gap, lost, material), kind 0 when
+    apart; material as for edge_group_contact.
 
     gap: when apart, a lower bound on the distance from the swept vertex to the listed
     features (listed_features_distance_bound minus the radii) if the closest feature's
@@ -668,12 +687,13 @@ def vertex_group_contact(c, feats, g, geo, wv, pos, rot, useful_gap):
         if face < 0:
             if found:
                 # crossed a feature or inside, with no face to carry on: the model cannot follow
-                return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -math.inf, touching
+                return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -math.inf, touching, -1
             apart = True
             lost = touching and c.overlap[g] > rsum
         else:
             bn = geo.shape_normals
             ftype = FEATURE_FACE
+            feat = face
             dist = d
             nbx, nby, nbz = bn[face, 0], bn[face, 1], bn[face, 2]
             cbx, cby, cbz = bx - d * nbx, by - d * nby, bz - d * nbz
@@ -682,7 +702,7 @@ def vertex_group_contact(c, feats, g, geo, wv, pos, rot, useful_gap):
             nz = r20 * nbx + r21 * nby + r22 * nbz
     if apart:
         return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, _vertex_gap(
-            bx, by, bz, feats, start, stop, geo, dist, rsum, useful_gap), lost
+            bx, by, bz, feats, start, stop, geo, dist, rsum, useful_gap), lost, -1
     cx = pos[other, 0] + r00 * cbx + r01 * cby + r02 * cbz
     cy = pos[other, 1] + r10 * cbx + r11 * cby + r12 * cbz
     cz = pos[other, 2] + r20 * cbx + r21 * cby + r22 * cbz
@@ -693,21 +713,22 @@ def vertex_group_contact(c, feats, g, geo, wv, pos, rot, useful_gap):
         if side != SIDE_VERTEX_OF_I or not _in_vertex_region(v, wv[w, 0], wv[w, 1], wv[w, 2],
                                                              geo, wv):
             # within reach but counted elsewhere: never skipped
-            return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -math.inf, False
+            return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -math.inf, False, -1
     if side == SIDE_VERTEX_OF_J and geo.body_mesh[j] >= 0 and not surface_vertex_accepts(v, -nx, -ny, -nz, geo, wv):
         # a terrain surface's corner touches a face only where it is the surface's extreme
         # point along the contact normal: within reach but not a contact, never skipped
-        return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -math.inf, False
+        return KIND_NONE, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -math.inf, False, -1
     kind = vertex_kind(ftype)
     if side == SIDE_VERTEX_OF_I:
         # n from j's core to the vertex of i
         return (kind, rsum - dist, 0.5 * ((px - ri * nx) + (cx + rj * nx)),
                 0.5 * ((py - ri * ny) + (cy + rj * ny)), 0.5 * ((pz - ri * nz) + (cz + rj * nz)),
-                nx, ny, nz, -math.inf, False)
+                nx, ny, nz, -math.inf, False, surface_material(geo, j, ftype, feat))
     # vertex of j: n points from i's core to it; the contact normal (j -> i) is -n
     return (kind, rsum - dist, 0.5 * ((cx + ri * nx) + (px - rj * nx)),
             0.5 * ((cy + ri * ny) + (py - rj * ny)), 0.5 * ((cz + ri * nz) + (pz - rj * nz)),
-            -nx, -ny, -nz, -math.inf, False)
+            -nx, -ny, -nz, -math.inf, False,
+            surface_material(geo, j, FEATURE_VERTEX, v - geo.vert_start[j] + geo.shape_vert_start[geo.shape_index[j]]))
 
 
 @njit(cache=True, _nrt=False, inline='always')

@@ -111,6 +111,7 @@ def _transfer_chunk(k, n_chunks, chunk, nbody, old, n_old, new, old_feats, new_f
             new.diss_normal[c] = old.diss_normal[p]
             new.diss_friction[c] = old.diss_friction[p]
             new.added_handover[c] = old.added_handover[p]
+            new.material[c] = old.material[p]
             for d in range(3):
                 new.ft[c, d] = old.ft[p, d]
                 new.point[c, d] = old.point[p, d]
@@ -124,6 +125,7 @@ def _transfer_chunk(k, n_chunks, chunk, nbody, old, n_old, new, old_feats, new_f
             new.diss_normal[c] = 0.0
             new.diss_friction[c] = 0.0
             new.added_handover[c] = 0.0
+            new.material[c] = -1
             for d in range(3):
                 new.ft[c, d] = 0.0
                 new.point[c, d] = 0.0
@@ -212,7 +214,7 @@ def _retire(old, p, law, geo, energy):
         if old.overlap[p] > geo.radius[old.body_i[p]] + geo.radius[old.body_j[p]]:
             deep = 1
         mi = geo.material[old.body_i[p]]
-        mj = geo.material[old.body_j[p]]
+        mj = geo.material[old.body_j[p]] if old.material[p] < 0 else old.material[p]
         elastic_n, elastic_t = opening_energy(old.overlap[p], old.ft[p, 0], old.ft[p, 1], old.ft[p, 2],
                                               law.kn[mi, mj], law.en2[mi, mj], law.kt[mi, mj])
         normal += elastic_n

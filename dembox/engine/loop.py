@@ -352,7 +352,7 @@ def _open_group(c, g, law, geo, hand_back):
     docs/physics.md)."""
     if c.kind[g] != KIND_NONE:
         mi = geo.material[c.body_i[g]]
-        mj = geo.material[c.body_j[g]]
+        mj = geo.material[c.body_j[g]] if c.material[g] < 0 else c.material[g]
         normal, tangential = opening_energy(c.overlap[g], c.ft[g, 0], c.ft[g, 1], c.ft[g, 2], law.kn[mi, mj],
                                             law.en2[mi, mj], law.kt[mi, mj])
         if hand_back:
@@ -371,14 +371,14 @@ def _open_group(c, g, law, geo, hand_back):
 
 @njit(cache=True, _nrt=False, inline='always')
 def _apply_contact(geo, law, st, c, g, step, flags, bound, pair_travel, hit):
-    """Group g's narrow-phase result `hit` (kind, overlap h, point p, normal n, gap, lost:
-    detection.vertex_group_contact) through the contact law: the group's force, history
+    """Group g's narrow-phase result `hit` (kind, overlap h, point p, normal n, gap, lost,
+    material: detection.vertex_group_contact) through the contact law: the group's force, history
     and energies updated in place.
 
     bound: the pair's relative displacement bound of the step (_relative_step_bound):
     it tells hand-overs from approaches and separations; pair_travel: the pair's odometer
     (the gap bound of an apart group is stored against it, _apart_limit)."""
-    kind, h, px, py, pz, nx, ny, nz, gap, lost = hit
+    kind, h, px, py, pz, nx, ny, nz, gap, lost, material = hit
     dt = step.dt
     skip = step.skip
     if lost:
@@ -395,7 +395,7 @@ def _apply_contact(geo, law, st, c, g, step, flags, bound, pair_travel, hit):
     i = c.body_i[g]
     j = c.body_j[g]
     mi = geo.material[i]
-    mj = geo.material[j]
+    mj = geo.material[j] if material < 0 else material       # a terrain surface: the triangle's
     kn = law.kn[mi, mj]
     en2 = law.en2[mi, mj]
     was_open = c.kind[g] == KIND_NONE
@@ -426,6 +426,7 @@ def _apply_contact(geo, law, st, c, g, step, flags, bound, pair_travel, hit):
                                             law.kt[mi, mj], law.mu[mi, mj], fn)
     c.diss_friction[g] += friction
     c.kind[g] = kind
+    c.material[g] = material
     c.fn[g] = fn
     c.overlap[g] = h
     c.ft[g, 0] = fx

@@ -18,7 +18,7 @@ from .detection import KIND_NAMES, SIDE_EDGE_EDGE
 from .records import ContactSet, StepParams, StepScratch, VerletRef
 
 PARALLEL_MIN_BODIES = 32
-_INT_FIELDS = {"body_i", "body_j", "key", "side", "vertex", "other", "feat_start", "feat_stop", "kind"}
+_INT_FIELDS = {"body_i", "body_j", "key", "side", "vertex", "other", "feat_start", "feat_stop", "kind", "material"}
 _VEC_FIELDS = {"ft", "point", "normal", "force"}
 
 
@@ -96,6 +96,7 @@ def empty_contacts(n: int) -> Contacts:
         else:
             fields[name] = np.zeros(n)
     fields["gap_ref"][:] = -np.inf      # no gap known: evaluated (loop._evaluate_group)
+    fields["material"][:] = -1          # the bodies' own materials
     return Contacts(**fields)
 
 
@@ -481,7 +482,7 @@ class Simulation:
         e["potential"] = float(-np.sum(mass * (st.pos[:nfree] @ m.gravity)))
         c = self.contacts_
         mi = geo.material[c.body_i]
-        mj = geo.material[c.body_j]
+        mj = np.where(c.material >= 0, c.material, geo.material[c.body_j])
         touching = c.kind != 0
         kn = self.law.kn[mi, mj]
         en2 = self.law.en2[mi, mj]
