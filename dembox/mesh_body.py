@@ -118,47 +118,84 @@ def mesh_topology(vertices: np.ndarray, triangles: np.ndarray) -> MeshTopology:
     vf = np.full(nv, nt, np.int64)
     np.minimum.at(vf, t.reshape(-1), np.repeat(np.arange(nt, dtype=np.int64), 3))
     vertex_face = np.where(vf < nt, vf, -1)
-    vertex_flags = np.where(_corner_vertices(v, edges), VERTEX_CORNER, 0).astype(np.int64)
+    vertex_flags = np.where(_corner_vertices(v, edges, flags), VERTEX_CORNER, 0).astype(np.int64)
     return MeshTopology(edges=edges, edge_faces=edge_faces, tri_edges=tri_edges, edge_opposite=edge_opp,
                         edge_flags=flags, vertex_face=vertex_face, vertex_flags=vertex_flags)
 
 
-def _corner_vertices(v: np.ndarray, edges: np.ndarray) -> np.ndarray:
+def _corner_vertices(v: np.ndarray, edges: np.ndarray, edge_flags: np.ndarray) -> np.ndarray:
     """(nv,) bool: the vertices whose normal cone has an interior of half-angle FLAT_ANGLE.
 
     With D the unit directions from w to its neighbours, the cone {n : d . n <= 0} has an
     interior iff the origin is outside conv(D); its widest inscribed cone has half-angle
-    asin |p|, p the point of conv(D) nearest the origin.  p is the nearest point of one of
-    the simplices of up to three points of D, the one that supports conv(D) (d . p >= |p|^2
-    for all d); the vertices are treated by degree, each degree vectorized."""
+    asin |p|, p the point of conv(D) nearest the origin.  A vertex whose edges are all flat
+    (inside a plane) has none.  For the others Gilbert's algorithm approaches p from inside
+    conv(D), vectorized over the vertices of each degree: |x| bounds |p| from above, x . s / |x|
+    (s the support point of conv(D) along -x) from below; a vertex is decided as soon as
+    one bound passes sin(FLAT_ANGLE), and one still undecided after the last iteration
+    (|p| within rounding of the threshold) is taken as no corner."""
     nv = v.shape[0]
     nbr = np.concatenate([edges, edges[:, ::-1]])
+    flags = np.concatenate([edge_flags, edge_flags])
     order = np.lexsort((nbr[:, 1], nbr[:, 0]))
     nbr = nbr[order]
+    flags = flags[order]
     deg = np.bincount(nbr[:, 0], minlength=nv)
     start = np.zeros(nv + 1, np.int64)
     np.cumsum(deg, out=start[1:])
+    not_flat = np.bincount(nbr[:, 0], weights=((flags & EDGE_FLAT) == 0).astype(float), minlength=nv) > 0
     corner = np.zeros(nv, bool)
     s_min = math.sin(FLAT_ANGLE)
-    for k in np.unique(deg):
-        if k == 0:
-            continue
-        w = np.flatnonzero(deg == k)
+    for k in np.unique(deg[not_flat]):
+        w = np.flatnonzero(not_flat & (deg == k))
         idx = start[w][:, None] + np.arange(k)[None, :]
         d = v[nbr[idx, 1]] - v[w][:, None, :]                 # (n, k, 3)
         d /= np.linalg.norm(d, axis=2)[:, :, None]
-        best = np.zeros(w.shape[0])
-        cands = [(a,) for a in range(k)]
-        cands += [(a, b) for a in range(k) for b in range(a + 1, k)]
-        cands += [(a, b, c) for a in range(k) for b in range(a + 1, k) for c in range(b + 1, k)]
-        for c in cands:
-            p = _nearest_on_simplex(d[:, list(c), :])        # (n, 3)
-            p2 = np.sum(p * p, axis=1)
-            support = np.min(np.einsum("nkj,nj->nk", d, p), axis=1) >= p2 - 1e-12
-            ok = support & (p2 > best ** 2)
-            best = np.where(ok, np.sqrt(p2), best)
-        corner[w] = best > s_min
+        x = d[:, 0].copy()
+        todo = np.arange(w.shape[0])
+        found = np.zeros(w.shape[0], bool)
+        for _ in range(60):
+            if todo.shape[0] == 0:
+                break
+            dd = d[todo]
+            xt = x[todo]
+            rows = np.arange(todo.shape[0])
+            dots = np.einsum("nkj,nj->nk", dd, xt)
+            arg = np.argmin(dots, axis=1)
+            sup = dd[rows, arg]
+            xs = dots[rows, arg]
+            xx = np.einsum("nj,nj->n", xt, xt)
+            norm = np.sqrt(xx)
+            yes = xs > s_min * norm
+            no = norm < s_min
+            found[todo[yes]] = True
+            step = xt - sup
+            den = np.einsum("nj,nj->n", step, step)
+            t = np.clip((xx - xs) / np.where(den > 0, den, 1.0), 0.0, 1.0)
+            x[todo] = xt - t[:, None] * step
+            todo = todo[~(yes | no)]
+        if todo.shape[0]:
+            # Gilbert's zigzag is slow where p lies inside a face of conv(D): the few left
+            # are decided exactly, p being the nearest point of the simplex of up to three
+            # points of D that supports conv(D) (d . p >= |p|^2 for all d)
+            found[todo] = _exact_margin(d[todo]) > s_min
+        corner[w] = found
     return corner
+
+
+def _exact_margin(d: np.ndarray) -> np.ndarray:
+    """|p| for each row of d (n, k, 3): the distance from the origin to conv(d), 0 inside."""
+    n, k = d.shape[0], d.shape[1]
+    best = np.zeros(n)
+    cands = [(a,) for a in range(k)]
+    cands += [(a, b) for a in range(k) for b in range(a + 1, k)]
+    cands += [(a, b, c) for a in range(k) for b in range(a + 1, k) for c in range(b + 1, k)]
+    for c in cands:
+        p = _nearest_on_simplex(d[:, list(c), :])
+        p2 = np.sum(p * p, axis=1)
+        support = np.min(np.einsum("nkj,nj->nk", d, p), axis=1) >= p2 - 1e-12
+        best = np.where(support & (p2 > best ** 2), np.sqrt(p2), best)
+    return best
 
 
 def _nearest_on_simplex(s: np.ndarray) -> np.ndarray:

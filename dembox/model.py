@@ -306,7 +306,8 @@ def surface_tables(body_shapes, feats, face_materials=None) -> dict:
     materials_of_shape = face_materials or {}
     entries = 0
     for row, s in shape_rows.values():
-        topo = mesh_topology(s.vertices, s.face_vertices.reshape(-1, 3))
+        topo = _TOPOLOGY[id(s)][1] if id(s) in _TOPOLOGY else mesh_topology(s.vertices,
+                                                                               s.face_vertices.reshape(-1, 3))
         grid = mesh_grid(s.vertices, s.face_vertices.reshape(-1, 3))
         v0 = int(feats["shape_vert_start"][row])
         e0 = int(feats["shape_edge_start"][row])
@@ -375,6 +376,11 @@ def shape_from_spec(spec) -> "shp.Shape":
     raise ValueError(f"unknown shape type {spec.type!r}")
 
 
+#: the topology of each surface shape made by _support_shape, for surface_tables (the shape
+#: kept with it so that its id stays unique); emptied by build_model
+_TOPOLOGY: dict = {}
+
+
 def _support_shape(sup):
     if sup.type in ("mesh", "grid"):
         from .mesh_body import mesh_topology, surface_shape
@@ -383,6 +389,7 @@ def _support_shape(sup):
             raise ValueError(f"support '{sup.name}': the terrain file was not loaded (parse_scenario load_files)")
         topo = mesh_topology(surf.vertices, surf.triangles)
         s = surface_shape(sup.name, surf.vertices, surf.triangles, sup.radius, topo)
+        _TOPOLOGY[id(s)] = (s, topo)
         return s, np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0])
     if sup.type == "rectangle":
         s = shp.rectangle_shape(sup.name, sup.origin, sup.u, sup.v, sup.radius)
@@ -454,6 +461,7 @@ def build_model(scenario, *, allow_unstable_dt: bool | None = None) -> Model:
                                                               np.int64)[sup.surface.material]
                       for sup in scenario.supports if sup.type in ("mesh", "grid")}
     feats.update(surface_tables(body_shapes, feats, face_materials))
+    _TOPOLOGY.clear()
     core_radius = np.array([float(np.max(np.linalg.norm(np.asarray(s.vertices, float).reshape(-1, 3),
                                                          axis=1))) if s.nv else 0.0
                             for s in body_shapes])
