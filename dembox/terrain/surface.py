@@ -36,6 +36,7 @@ class GridGeoref:
     fmt: str = "asc"          # "asc" | "tif": the format of the file read
     geotiff_tags: dict = field(default_factory=dict)   # GeoTIFF geokey tags to copy on writing
     #                                                    (tag code -> value), empty for .asc
+    prj: str | None = None    # the .prj (WKT) beside an .asc input, written beside an .asc output
 
     def cell_centres(self):
         """(E (ncols,), N (nrows,)): the map coordinates of the sample points."""
