@@ -9,6 +9,10 @@ in docs/scenario.md.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:                      # no import at run time: the terrain readers load lazily
+    from dembox.terrain.surface import TerrainSurface
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
@@ -79,21 +83,55 @@ class BodySpec:
     fill: int | None = None   # index in [[fills]] of the fill that made this body (None: [[bodies]])
 
 
+#: the support types read from a file: a triangulated surface (TerrainSurface)
+TERRAIN_TYPES = ("mesh", "grid")
+
+
 @dataclass(frozen=True)
 class SupportSpec:
     index: int
     name: str
-    type: str                 # "rectangle" | "box"
-    material: str
-    radius: float             # m
+    type: str                 # "rectangle" | "box" | "mesh" | "grid"
+    material: str             # terrain: the material of every face the materials table leaves out
+    radius: float             # m (terrain: the sweeping radius of every triangle)
     origin: Vec3 | None = None       # rectangle
     u: Vec3 | None = None            # rectangle
     v: Vec3 | None = None            # rectangle
     size: Vec3 | None = None         # box (outer size, rounding included)
-    position: Vec3 | None = None     # box centre, m
-    orientation: Quat | None = None  # box, unit quaternion [w, x, y, z]
+    position: Vec3 | None = None     # box centre, m; mesh: the placement's translation, m
+    orientation: Quat | None = None  # box, mesh: unit quaternion [w, x, y, z] (mesh frame -> world)
     container: str | None = None     # wall of the container box of this name (see ContainerSpec)
     wall: str | None = None          # which wall: base, gate, back, left, right or lid
+    # terrain supports (type "mesh" or "grid"); a mesh's scale, orientation and position are
+    # already applied to surface.vertices (world frame, m)
+    file: str | None = None          # the file as written in the scenario
+    path: str | None = None          # the file, resolved (absolute): relative to the scenario's directory
+    scale: float = 1.0               # mesh: file units -> m
+    map_origin: Vec3 | None = None   # grid: map point (E, Z, N) at the world origin (key `origin`)
+    materials: tuple[tuple[str, str], ...] = ()   # group name (mesh) or integer code (grid) -> material,
+    #                                               in file order (material_map() as a dict)
+    material_file: str | None = None   # grid: raster of material codes, as written
+    material_path: str | None = None   # grid: that raster, resolved (absolute)
+    surface: "TerrainSurface | None" = field(default=None, compare=False, repr=False)
+    #                                 the loaded surface (None for other types, and when the scenario
+    #                                 was parsed with load_files=False)
+
+    @property
+    def is_terrain(self) -> bool:
+        return self.type in TERRAIN_TYPES
+
+    def material_map(self) -> dict[str, str]:
+        """{group name or code: material} of a terrain support ({} for none)."""
+        return dict(self.materials)
+
+    def all_materials(self) -> tuple[str, ...]:
+        """Every material the support's faces can have: `material` first, then those of the
+        materials table in order (each once) -- TerrainSurface.materials of the loaded surface."""
+        out = [self.material]
+        for _, m in self.materials:
+            if m not in out:
+                out.append(m)
+        return tuple(out)
 
 
 #: the walls of a container box: (axis, side) of the face of the inner volume each one
@@ -214,6 +252,13 @@ class Scenario:
     containers: dict[str, ContainerSpec] = field(default_factory=dict)
     analysis: AnalysisSpec = field(default_factory=AnalysisSpec)
 
+    files_loaded: bool = True                 # False: parsed with load_files=False (no terrain surface)
+
+    @property
+    def terrain_supports(self) -> tuple[SupportSpec, ...]:
+        """The supports read from a file (type "mesh" or "grid"), in file order."""
+        return tuple(s for s in self.supports if s.is_terrain)
+
     def interaction(self, a: str, b: str) -> Interaction | None:
         """The interaction for the unordered material pair (a, b), or None."""
         for it in self.interactions:
@@ -272,7 +317,15 @@ def _used_pairs_with_witness(bodies, supports, fills=()):
         # (m, m) pairs appear when the second body of material m is seen (loop above).
     for m, first in first_of.items():
         for s in supports:
-            key = _pair_key(m, s.material)
-            if key not in seen:
-                seen.add(key)
-                yield key, (m, s.material, f"{first} can touch supports[{s.index}] '{s.name}'")
+            mats = s.all_materials() if hasattr(s, "all_materials") else (s.material,)
+            for sm in mats:
+                key = _pair_key(m, sm)
+                if key not in seen:
+                    seen.add(key)
+                    if getattr(s, "is_terrain", False):
+                        how = ("its material" if sm == s.material
+                               else "the material of part of it, from its materials table")
+                        yield key, (m, sm, f"{first} can touch the terrain supports[{s.index}] "
+                                           f"'{s.name}' ({s.type} {s.file}, {how})")
+                    else:
+                        yield key, (m, sm, f"{first} can touch supports[{s.index}] '{s.name}'")

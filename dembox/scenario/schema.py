@@ -17,6 +17,7 @@ import tomli_w
 
 from .errors import ScenarioError
 from .model import (
+    TERRAIN_TYPES,
     WALL_NAMES,
     AnalysisSpec,
     BodySpec,
@@ -62,12 +63,17 @@ SHAPE_KEYS = {
 }
 BODY_KEYS = ("name", "shape", "material", "position", "orientation_deg", "orientation",
              "velocity", "angular_velocity")
-SUPPORT_TYPES = ("rectangle", "box")
+SUPPORT_TYPES = ("rectangle", "box", "mesh", "grid")
 SUPPORT_KEYS = {
     "rectangle": ("name", "type", "material", "origin", "u", "v", "radius"),
     "box": ("name", "type", "material", "size", "position", "orientation_deg", "orientation",
             "radius", "walls", "wall_thickness"),
+    "mesh": ("name", "type", "file", "material", "radius", "materials", "scale", "position",
+             "orientation_deg", "orientation"),
+    "grid": ("name", "type", "file", "material", "radius", "materials", "origin", "material_file"),
 }
+#: the key the hashed document gets for the sha256 of a terrain support's file(s)
+TERRAIN_DIGEST_KEY = "file_sha256"
 STAGE_KEYS = ("name", "duration", "until", "max_duration", "rest_kinetic_energy", "rest_time",
               "gravity", "interactions", "remove", "save_state")
 STAGE_INTERACTION_KEYS = INTERACTION_KEYS
@@ -611,7 +617,8 @@ def _parse_bodies(ctx: _Ctx, doc: dict, shapes: dict, materials: dict) -> tuple[
     return tuple(out)
 
 
-def _parse_supports(ctx: _Ctx, doc: dict, materials: dict, bodies: tuple[BodySpec, ...] = ()
+def _parse_supports(ctx: _Ctx, doc: dict, materials: dict, bodies: tuple[BodySpec, ...] = (),
+                    load_files: bool = True
                     ) -> tuple[tuple[SupportSpec, ...], dict[str, ContainerSpec]]:
     from .geometry import container_wall
 
@@ -640,7 +647,9 @@ def _parse_supports(ctx: _Ctx, doc: dict, materials: dict, bodies: tuple[BodySpe
                            f"{p}.material", "a material name")
         if material not in materials:
             raise ctx.err(f"{p}.material", _known("material", material, materials), f"'{material}'")
-        if typ == "rectangle":
+        if typ in TERRAIN_TYPES:
+            out.append(_parse_terrain(ctx, t, p, i, name, typ, material, materials, load_files))
+        elif typ == "rectangle":
             vexp = "an array of 3 finite numbers (m)"
             origin = _vector(ctx, _require(ctx, t, "origin", p, vexp), f"{p}.origin")
             u = _vector(ctx, _require(ctx, t, "u", p, vexp), f"{p}.u")
@@ -680,6 +689,112 @@ def _parse_supports(ctx: _Ctx, doc: dict, materials: dict, bodies: tuple[BodySpe
             out.append(SupportSpec(index=i, name=name, type=typ, material=material, radius=r,
                                    size=size, position=position, orientation=q))  # type: ignore[arg-type]
     return tuple(out), containers
+
+
+def _base_dir(source: str) -> str:
+    """The directory terrain files are relative to: the scenario file's, or the current
+    directory for a scenario that is not a file ("<string>", "<test>" ...)."""
+    if source.startswith("<") and source.endswith(">"):
+        return os.getcwd()
+    return os.path.dirname(os.path.abspath(source))
+
+
+def _resolve(ctx: _Ctx, name: str) -> str:
+    return os.path.abspath(os.path.join(_base_dir(ctx.source), os.path.expanduser(name)))
+
+
+def _parse_terrain(ctx: _Ctx, t: dict, p: str, i: int, name: str, typ: str, material: str,
+                   materials: dict, load_files: bool) -> SupportSpec:
+    """A [[supports]] entry of type "mesh" or "grid"; its file is read unless load_files is
+    False (then surface is None)."""
+    from dembox.terrain import supported_suffixes
+
+    suffixes = supported_suffixes(typ)
+    fexp = ("a mesh file (" if typ == "mesh" else "a raster file (") + ", ".join(suffixes) + \
+        "), relative to the scenario file"
+    file = _string(ctx, _require(ctx, t, "file", p, fexp), f"{p}.file", fexp)
+    path = _resolve(ctx, file)
+    r = _positive(ctx, _require(ctx, t, "radius", p, "a positive radius in m"), f"{p}.radius",
+                  "a positive radius in m (the sweeping radius of every triangle)")
+    mapping: list[tuple[str, str]] = []
+    if "materials" in t:
+        what = ("a table of group names = material names (OBJ g / o / usemtl names)" if typ == "mesh"
+                else 'a table of integer codes = material names ("1" = "scree")')
+        tab = _table(ctx, t["materials"], f"{p}.materials", what)
+        codes: dict[int, str] = {}
+        for k, m in tab.items():
+            mk = _join(f"{p}.materials", k)
+            m = _string(ctx, m, mk, "a material name")
+            if m not in materials:
+                raise ctx.err(mk, _known("material", m, materials), f"'{m}'")
+            if typ == "grid":
+                try:
+                    code = int(k.strip())
+                except ValueError:
+                    raise ctx.err(mk, 'an integer material code as the key ("1" = "scree")',
+                                  f"'{k}'") from None
+                if code in codes:
+                    raise ctx.err(mk, f"each code once ('{codes[code]}' is code {code} too)", f"'{k}'")
+                codes[code] = k
+            mapping.append((k, m))
+    kw: dict[str, Any] = {}
+    if typ == "mesh":
+        scale = 1.0
+        if "scale" in t:
+            scale = _positive(ctx, t["scale"], f"{p}.scale", "a positive number (file units -> m)")
+        position = (0.0, 0.0, 0.0)
+        if "position" in t:
+            position = _vector(ctx, t["position"], f"{p}.position", 3, "an array of 3 finite numbers (m)")
+        q = _orientation(ctx, t, p)
+        spec = SupportSpec(index=i, name=name, type=typ, material=material, radius=r, file=file, path=path,
+                           scale=scale, position=position, orientation=q,  # type: ignore[arg-type]
+                           materials=tuple(mapping))
+        kw = dict(scale=scale, orientation=q, position=position)
+    else:
+        origin = (0.0, 0.0, 0.0)
+        if "origin" in t:
+            origin = _vector(ctx, t["origin"], f"{p}.origin", 3,
+                             "an array of 3 finite numbers: the map point [easting, elevation, northing] "
+                             "(m) at the world origin")
+        mfile = mpath = None
+        if "material_file" in t:
+            mexp = "a raster of integer material codes (" + ", ".join(suffixes) + ") on the grid of file"
+            mfile = _string(ctx, t["material_file"], f"{p}.material_file", mexp)
+            mpath = _resolve(ctx, mfile)
+        elif mapping:
+            raise ctx.err(f"{p}.material_file", "a raster of material codes (material_file) for the "
+                          "materials table", MISSING)
+        spec = SupportSpec(index=i, name=name, type=typ, material=material, radius=r, file=file, path=path,
+                           map_origin=origin, materials=tuple(mapping),  # type: ignore[arg-type]
+                           material_file=mfile, material_path=mpath)
+        kw = dict(origin=origin, material_file=mpath)
+    if not load_files:
+        return spec
+    from dembox.terrain import TerrainError, load_terrain
+
+    try:
+        surface = load_terrain(typ, path, name=name, material=material, radius=r,
+                               materials=dict(mapping), **kw)
+    except TerrainError as e:
+        raise ctx.err(f"{p}.{e.key}", e.expected, e.found) from None
+    return dataclasses.replace(spec, surface=surface)
+
+
+def _hashed_document(doc: dict, supports, terrain_sha256=None) -> dict:
+    """The document the canonical hash is taken of: with the sha256 of each terrain support's
+    file(s) (its surface's, or terrain_sha256[name] when the files were not read)."""
+    terrain = [s for s in supports if s.type in TERRAIN_TYPES]
+    if not terrain:
+        return doc
+    given = dict(terrain_sha256 or {})
+    out = dict(doc)
+    items = [dict(x) for x in doc["supports"]]
+    for s in terrain:
+        digest = s.surface.sha256 if s.surface is not None else given.get(s.name)
+        if digest is not None:
+            items[s.index][TERRAIN_DIGEST_KEY] = str(digest)
+    out["supports"] = items
+    return out
 
 
 def _parse_container(ctx: _Ctx, t: dict, p: str, i: int, name: str, material: str) -> ContainerSpec:
@@ -1091,8 +1206,16 @@ def canonical_hash(doc: dict) -> str:
 
 
 # --------------------------------------------------------------------------- entry points
-def parse_scenario(text: str, source: str = "<string>") -> Scenario:
-    """Parse and validate scenario TOML text; raise ScenarioError on any problem."""
+def parse_scenario(text: str, source: str = "<string>", load_files: bool = True,
+                   terrain_sha256=None) -> Scenario:
+    """Parse and validate scenario TOML text; raise ScenarioError on any problem.
+
+    Terrain files ([[supports]] type "mesh" / "grid") are read relative to the directory of
+    `source` (the current directory when source is "<...>"), and their sha256 enter the
+    canonical hash.  load_files=False reads no file (every SupportSpec.surface is None: the
+    terrain of a stored run comes from the run file); terrain_sha256 = {support name: sha256}
+    (TerrainSurface.sha256, as stored) then gives the canonical hash of the run, else the hash
+    leaves the files out."""
     ctx = _Ctx(source)
     if not isinstance(text, str):
         raise ctx.err(source, "scenario text (str)", _kind(text))
@@ -1118,7 +1241,7 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     interactions = _parse_interactions(ctx, doc, materials)
     shapes = _parse_shapes(ctx, doc)
     bodies = _parse_bodies(ctx, doc, shapes, materials)
-    supports, containers = _parse_supports(ctx, doc, materials, bodies)
+    supports, containers = _parse_supports(ctx, doc, materials, bodies, load_files)
     fills = _parse_fills(ctx, doc, simulation, shapes, materials, containers, supports, bodies)
     nfree = len(bodies) + sum(f.count for f in fills)
     if not nfree:
@@ -1138,13 +1261,15 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     return Scenario(
         format=fmt, title=title, simulation=simulation, output=output, materials=materials,
         interactions=interactions, shapes=shapes, bodies=bodies, supports=supports,
-        text=text, source=source, canonical_hash=canonical_hash(doc),
-        stages=stages, fills=fills, containers=containers, analysis=analysis,
+        text=text, source=source,
+        canonical_hash=canonical_hash(_hashed_document(doc, supports, terrain_sha256)),
+        stages=stages, fills=fills, containers=containers, analysis=analysis, files_loaded=load_files,
     )
 
 
-def load_scenario(path: str | os.PathLike) -> Scenario:
-    """Read and validate a scenario file."""
+def load_scenario(path: str | os.PathLike, load_files: bool = True) -> Scenario:
+    """Read and validate a scenario file (and the terrain files it names, unless load_files
+    is False: see parse_scenario)."""
     source = os.fspath(path)
     try:
         with open(source, "rb") as fh:
@@ -1157,4 +1282,4 @@ def load_scenario(path: str | os.PathLike) -> Scenario:
     except UnicodeDecodeError as e:
         raise ScenarioError(source, "UTF-8 text", f"invalid byte at offset {e.start}",
                             source=source) from None
-    return parse_scenario(text, source=source)
+    return parse_scenario(text, source=source, load_files=load_files)
