@@ -95,11 +95,15 @@ def run(scenario, output, resume, overwrite, threads, quiet, allow_unstable_dt):
 def check(scenario, all_bodies):
     """Validate SCENARIO and print what it would run."""
     sc = _load(scenario)
+    click.echo(f"scenario: {sc.source}  (format {sc.format}, sha256 {sc.canonical_hash[:12]})")
+    click.echo(f"title:    {sc.title}")
+    if sc.terrain_supports:                             # before the model: what the files hold
+        from .terrain.report import terrain_report
+        for line in terrain_report(sc):
+            click.echo(line)
     model = _model(sc, allow_unstable_dt=True)          # dt "auto" follows the stiffest stage
     geo = model.geometry
     ts = model.time_step
-    click.echo(f"scenario: {sc.source}  (format {sc.format}, sha256 {sc.canonical_hash[:12]})")
-    click.echo(f"title:    {sc.title}")
     click.echo(f"bodies:   {model.nfree} free, {model.nbody - model.nfree} supports")
     shown_per_fill = {}
     for b in range(model.nbody):
