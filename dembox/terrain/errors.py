@@ -2,7 +2,7 @@
 
 It names no scenario key of its own: dembox.scenario.schema turns it into a ScenarioError
 whose key is the support's key plus `key` (``supports[2].file``, ``supports[2].material_file``,
-``supports[2].materials."7"``).  `found` always names the file and where in it (line,
+``supports[2].materials.7``).  `found` always names the file and where in it (line,
 face, vertex, cell row/col), so the message stands on its own outside a scenario too
 (read_raster on a result file).
 """
@@ -13,7 +13,7 @@ class TerrainError(ValueError):
     """A terrain or raster file that cannot be used.
 
     key:      the support key it is about, relative to the support ("file", "material_file",
-              "materials", 'materials."7"', "scale" ...)
+              "materials", 'materials.7', "scale" ...)
     expected: what a valid input looks like
     found:    what the file holds instead, with the file name and the place in it
     """

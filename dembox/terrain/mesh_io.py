@@ -347,7 +347,7 @@ def _read_obj(data: bytes, p: str) -> RawMesh:
     # faces
     nf = len(flines)
     if nf == 0:
-        raise TerrainError("a mesh with at least one face ('f' line)", f"{p}: none ({nv} vertices)")
+        raise TerrainError("a mesh with at least one face ('f' line)", f"{p}: no 'f' line ({nv} vertices)")
     stripped = _SLASH.sub("", "\n".join(flines)).split("\n")
     lens = np.fromiter((len(s.split()) for s in stripped), dtype=np.int64, count=nf)
     if (lens < 3).any():
@@ -423,6 +423,12 @@ def _read_stl(data: bytes, p: str) -> RawMesh:
 
     from trimesh.exchange import stl
 
+    if not data.lstrip()[:5].lower() == b"solid":         # binary: 80 bytes, count, 50 per facet
+        n = int.from_bytes(data[80:84], "little") if len(data) >= 84 else -1
+        if n < 0 or len(data) != 84 + 50 * n:
+            raise TerrainError("a readable STL file (ASCII, starting with 'solid', or binary: 84 + 50 x n "
+                               "bytes for the n facets its header counts)",
+                               f"{p}: {len(data)} bytes" + (f", header count {n}" if n >= 0 else ""))
     try:
         d = stl.load_stl(io.BytesIO(data))
     except Exception as e:

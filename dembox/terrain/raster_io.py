@@ -205,7 +205,7 @@ def _parse_asc(data: bytes, p: str, key: str) -> tuple[np.ndarray, GridGeoref]:
         ln, _ = _token_line(body, k, first_data_line)
         r, c = divmod(k, ncols)
         raise TerrainError("a finite number (or the no-data value) in every cell",
-                           f"{p} line {ln}: {values[r, c]!r} at cell row {r}, col {c}", key)
+                           f"{p} line {ln}: {float(values[r, c])!r} at cell row {r}, col {c}", key)
     if nodata is not None:
         values[values == nodata] = np.nan
     prj = None
@@ -363,7 +363,7 @@ def _parse_tif(data: bytes, p: str, key: str) -> tuple[np.ndarray, GridGeoref]:
     if bad.any():
         r, c = (int(x) for x in np.argwhere(bad)[0])
         raise TerrainError("a finite number (or the no-data value) in every cell",
-                           f"{p}: {values[r, c]!r} at cell row {r}, col {c}", key)
+                           f"{p}: {float(values[r, c])!r} at cell row {r}, col {c}", key)
     tags = {}
     for code, v in ((TAG_GEOKEYS, keys), (TAG_GEODOUBLES, doubles), (TAG_GEOASCII, asc)):
         if v is not None:
@@ -549,7 +549,7 @@ def _code_table(materials: dict, codes: np.ndarray, default: str, mp: str):
     if finite.size and not np.all(finite == np.round(finite)):
         bad = np.argwhere(np.isfinite(codes) & (codes != np.round(codes)))[0]
         raise TerrainError("integer material codes in every cell (or no-data)",
-                           f"{mp}: {codes[bad[0], bad[1]]!r} at cell row {bad[0]}, col {bad[1]}", "material_file")
+                           f"{mp}: {float(codes[bad[0], bad[1]])!r} at cell row {bad[0]}, col {bad[1]}", "material_file")
     present = np.unique(finite).astype(np.int64) if finite.size else np.zeros(0, np.int64)
     present_set = set(int(x) for x in present)
     names = [default]
