@@ -326,40 +326,39 @@ def _read_obj(data: bytes, p: str) -> RawMesh:
         flines += fl
         fcount.append(len(fl))
 
-    # vertices
+    # vertices: 'v x y z [w | r g b]', the first three numbers
     nv = len(vlines)
-    if nv:
-        toks = [ln.split() for ln in vlines]
-        lens = np.fromiter(map(len, toks), dtype=np.int64, count=nv)
-        if (lens < 3).any():
-            k = int(np.flatnonzero(lens < 3)[0])
-            raise TerrainError("'v x y z' vertex lines", f"{p} line {vline(k)}: 'v {vlines[k].strip()}'")
-        try:
-            verts = np.array(toks if (lens == 3).all() else [tk[:3] for tk in toks], dtype=np.float64)
-        except ValueError:
-            k = next(i for i, tk in enumerate(toks) if not all(_is_float(x) for x in tk[:3]))
-            raise TerrainError("numbers in 'v x y z' vertex lines",
-                               f"{p} line {vline(k)}: 'v {vlines[k].strip()}'") from None
-        del toks
+    joined = "\n".join(vlines)
+    lens = _tokens_per_line(joined, nv)
+    if (lens < 3).any():
+        k = int(np.flatnonzero(lens < 3)[0])
+        raise TerrainError("'v x y z' vertex lines", f"{p} line {vline(k)}: 'v {vlines[k].strip()}'")
+    flat = _numbers(joined, np.float64, int(lens.sum()))
+    if flat is None:
+        k = next(i for i, ln in enumerate(vlines) if not all(_is_float(x) for x in ln.split()))
+        raise TerrainError("numbers in 'v x y z' vertex lines", f"{p} line {vline(k)}: 'v {vlines[k].strip()}'")
+    if (lens == 3).all():
+        verts = flat.reshape(nv, 3)
     else:
-        verts = np.zeros((0, 3), dtype=np.float64)
+        first = np.concatenate(([0], np.cumsum(lens)[:-1]))
+        verts = flat[first[:, None] + np.arange(3)]
+    del joined, flat, vlines
 
-    # faces
+    # faces: 'f i j k ...', each index possibly i/t/n
     nf = len(flines)
     if nf == 0:
         raise TerrainError("a mesh with at least one face ('f' line)", f"{p}: no 'f' line ({nv} vertices)")
-    stripped = _SLASH.sub("", "\n".join(flines)).split("\n")
-    lens = np.fromiter((len(s.split()) for s in stripped), dtype=np.int64, count=nf)
+    joined = _SLASH.sub("", "\n".join(flines))
+    lens = _tokens_per_line(joined, nf)
     if (lens < 3).any():
         k = int(np.flatnonzero(lens < 3)[0])
         raise TerrainError("faces of at least 3 vertices", f"{p} line {fline(k)}: 'f {flines[k].strip()}'")
-    try:
-        idx = np.array(" ".join(stripped).split(), dtype=np.int64)
-    except ValueError:
-        k = next(i for i, s in enumerate(stripped) if not all(_is_int(x) for x in s.split()))
+    idx = _numbers(joined, np.int64, int(lens.sum()))
+    if idx is None:
+        k = next(i for i, ln in enumerate(joined.split("\n")) if not all(_is_int(x) for x in ln.split()))
         raise TerrainError("integer vertex indices in 'f' lines",
-                           f"{p} line {fline(k)}: 'f {flines[k].strip()}'") from None
-    del stripped
+                           f"{p} line {fline(k)}: 'f {flines[k].strip()}'")
+    del joined
     face_of = np.repeat(np.arange(nf, dtype=np.int64), lens)
     rel = idx < 0
     if rel.any():                                       # -1: the last vertex defined before the line
@@ -385,6 +384,34 @@ def _read_obj(data: bytes, p: str) -> RawMesh:
     return RawMesh(vertices=verts, triangles=tri, face=tri_face, chunk=chunk, chunk_names=chunk_names,
                    vertex_where=lambda i: f"vertex {i} (line {vline(i)})",
                    face_where=lambda f: f"face {f} (line {fline(f)})")
+
+
+def _tokens_per_line(joined: str, nlines: int) -> np.ndarray:
+    """(nlines,) number of whitespace-separated tokens on each line of `joined`."""
+    if nlines == 0:
+        return np.zeros(0, dtype=np.int64)
+    b = np.frombuffer(joined.encode("utf-8", errors="replace"), dtype=np.uint8)
+    ws = (b == 32) | ((b >= 9) & (b <= 13))
+    start = ~ws
+    start[1:] &= ws[:-1]
+    line = np.searchsorted(np.flatnonzero(b == 10), np.flatnonzero(start), side="right")
+    return np.bincount(line, minlength=nlines).astype(np.int64)
+
+
+def _numbers(joined: str, dtype, count: int):
+    """The whitespace-separated numbers of `joined` (C parser), or None if some token is not
+    one (then the caller finds which, slowly)."""
+    import warnings
+
+    if count == 0:
+        return np.zeros(0, dtype=dtype)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        try:
+            out = np.fromstring(joined, dtype=dtype, sep=" ")
+        except (DeprecationWarning, ValueError):
+            return None
+    return out if out.size == count else None
 
 
 def _vertices_before_faces(text: str, nf: int) -> np.ndarray:
