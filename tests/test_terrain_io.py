@@ -4,8 +4,6 @@
 Every file is made here, tiny, in tmp_path."""
 from __future__ import annotations
 
-import math
-import struct
 
 import numpy as np
 import pytest
@@ -14,7 +12,7 @@ from click.testing import CliRunner
 
 from dembox.cli import main
 from dembox.scenario import ScenarioError, load_scenario, parse_scenario
-from dembox.terrain import GridGeoref, TerrainError, load_terrain, read_raster, write_raster
+from dembox.terrain import TerrainError, load_terrain, read_raster, write_raster
 
 # --------------------------------------------------------------------------- builders
 # An open, up-facing surface: 4 x 3 samples (x along columns, z along rows), heights on a
@@ -160,6 +158,15 @@ def test_mesh_polygons_are_fanned_in_file_order(tmp_path):
     assert (s.normals()[:, 1] > 0).all()
 
 
+def test_obj_relative_indices_vertex_colours_and_other_lines(tmp_path):
+    p = tmp_path / "rel.obj"
+    p.write_text("mtllib x.mtl\nv 0 0 0 1 0 0\nv 1 0 0 1 0 0\nvt 0 0\nv 1 0 -1 0.5 0.5 0.5\nvn 0 1 0\n"
+                 "s off\nf -3//1 -2//1 -1//1   # a comment\nv 0 0 -1\nf 1 3 -1\n")
+    s = load_terrain("mesh", p, **MESH_KW)
+    assert s.triangles.tolist() == [[0, 1, 2], [0, 2, 3]]
+    np.testing.assert_array_equal(s.vertices, [[0, 0, 0], [1, 0, 0], [1, 0, -1], [0, 0, -1]])
+
+
 def test_an_open_mesh_facing_down_is_turned_up(tmp_path):
     v, f = gully()
     s = load_terrain("mesh", write_obj(tmp_path / "down.obj", v, f[:, ::-1]), **MESH_KW)
@@ -224,7 +231,6 @@ def test_raster_triangles_holes_elevations_and_world_frame(tmp_path):
     r, c = np.rint(row).astype(int), np.rint(col).astype(int)
     assert np.array_equal(row, r) and np.array_equal(col, c)
     assert np.array_equal(s.vertices[:, 1], ELEV[r, c] - origin[1])          # exact
-    assert not valid[1, 2] or True
     assert not ((r == 1) & (c == 2)).any()                                    # the hole is no vertex
     # the first quad: samples (0,0), (1,0), (1,1) then (0,0), (1,1), (0,1)
     rc = list(zip(r.tolist(), c.tolist()))
