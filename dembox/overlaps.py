@@ -80,6 +80,58 @@ def core_penetration(geo, wv, wn, i, j) -> float:
     return float(np.min(overlap))
 
 
+def _triangles_near(geo, wv, b, j) -> np.ndarray:
+    """The triangles (local indices) of terrain surface body j whose grid cells meet the box
+    of body b's core (world vertices wv; the surface's own frame is the world's)."""
+    m = int(geo.body_mesh[j])
+    pts = wv[geo.vert_start[b]:geo.vert_start[b + 1]]
+    origin = geo.mesh_grid_origin[m]
+    cell = float(geo.mesh_grid_cell[m])
+    top = (1 << 21) - 1
+    clo = np.clip(np.floor((pts.min(axis=0) - origin) / cell).astype(np.int64), 0, top)
+    chi = np.clip(np.floor((pts.max(axis=0) - origin) / cell).astype(np.int64), 0, top)
+    cx, cy, cz = np.meshgrid(*(np.arange(a, c + 1) for a, c in zip(clo, chi)), indexing="ij")
+    keys = (cx.ravel() << 42) | (cy.ravel() << 21) | cz.ravel()
+    base0, base1 = int(geo.mesh_cell_base[m]), int(geo.mesh_cell_base[m + 1])
+    table = geo.mesh_cell_keys[base0:base1]
+    if table.shape[0] == 0:
+        return np.zeros(0, np.int64)
+    k = np.searchsorted(table, keys)
+    hit = (k < table.shape[0]) & (table[np.minimum(k, table.shape[0] - 1)] == keys)
+    cells = k[hit] + base0
+    if cells.shape[0] == 0:
+        return np.zeros(0, np.int64)
+    return np.unique(np.concatenate([geo.mesh_cell_face[geo.mesh_cell_start[c]:geo.mesh_cell_start[c + 1]]
+                                     for c in cells]))
+
+
+def surface_penetration(geo, wv, wn, i, j) -> float:
+    """core_penetration of free body i against terrain surface body j: the deepest over the
+    triangles near i (each a flat convex core: the separating-axis test as for a rectangle)."""
+    tris = _triangles_near(geo, wv, i, j)
+    if tris.shape[0] == 0:
+        return -np.inf
+    fo = geo.face_offsets[geo.face_start[j] + tris]
+    corners = np.stack([geo.face_vertex[fo + k] for k in range(3)], axis=1)     # (n, 3) global vertices
+    tv = wv[corners]                                                           # (n, 3, 3)
+    vi = wv[geo.vert_start[i]:geo.vert_start[i + 1]]
+    ai, ei = _axes(geo, wv, wn, i)
+    tn = wn[geo.face_start[j] + tris]                                          # (n, 3)
+    te = np.roll(tv, -1, axis=1) - tv
+    te /= np.linalg.norm(te, axis=2)[:, :, None]
+    axes = [np.broadcast_to(ai, (tris.shape[0],) + ai.shape), tn[:, None, :], np.cross(tn[:, None, :], te)]
+    if ei.shape[0]:
+        cr = np.cross(ei[None, :, None, :], te[:, None, :, :]).reshape(tris.shape[0], -1, 3)
+        norm = np.linalg.norm(cr, axis=2)
+        cr = np.where(norm[:, :, None] > 1.0e-9, cr / np.maximum(norm, 1e-300)[:, :, None], tn[:, None, :])
+        axes.append(cr)
+    ax = np.concatenate(axes, axis=1)                                          # (n, a, 3)
+    pi = np.einsum("vk,nak->nav", vi, ax)
+    pt = np.einsum("ntk,nak->nat", tv, ax)
+    overlap = np.minimum(pi.max(axis=2) - pt.min(axis=2), pt.max(axis=2) - pi.min(axis=2))
+    return float(np.max(np.min(overlap, axis=1)))
+
+
 def initial_overlaps(sim) -> OverlapReport:
     """The overlaps of an initialised Simulation (its contacts at the current step)."""
     from .engine import broad_phase
@@ -90,7 +142,10 @@ def initial_overlaps(sim) -> OverlapReport:
     pair_i, pair_j = broad_phase.body_pairs(geo, st.pos, st.world_vertices, st.world_normals, 0.0,
                                             sim.active, st.rot, parallel=sim.parallel)
     for i, j in zip(pair_i.tolist(), pair_j.tolist()):
-        depth = core_penetration(geo, st.world_vertices, st.world_normals, i, j)
+        if geo.body_mesh[j] >= 0:
+            depth = surface_penetration(geo, st.world_vertices, st.world_normals, i, j)
+        else:
+            depth = core_penetration(geo, st.world_vertices, st.world_normals, i, j)
         if depth > CORE_TOLERANCE:
             rep.intersecting.append((i, j, depth))
     rep.intersecting.sort(key=lambda t: -t[2])
@@ -99,7 +154,8 @@ def initial_overlaps(sim) -> OverlapReport:
         rsum = geo.radius[c["body_i"]] + geo.radius[c["body_j"]]
         ratio = c["overlap"] / rsum
         k = int(np.argmax(ratio))
-        mi, mj = geo.material[c["body_i"]], geo.material[c["body_j"]]
+        mi = geo.material[c["body_i"]]
+        mj = np.where(c["material"] >= 0, c["material"], geo.material[c["body_j"]])
         rep.shallow_count = int(len(ratio))
         rep.shallow_max = float(c["overlap"][k])
         rep.shallow_max_ratio = float(ratio[k])

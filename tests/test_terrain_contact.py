@@ -245,3 +245,62 @@ def test_each_triangle_has_its_own_material():
         a = np.polyfit(t[where], vel[where], 1)[0]
         expected = G * (math.sin(math.radians(30)) - mu * math.cos(math.radians(30)))
         assert abs(a / expected - 1.0) < 0.01, (mu, a, expected)
+
+
+def test_a_raster_of_a_plane_and_the_mesh_of_that_plane_give_the_same_motion(tmp_path):
+    """The same 30 deg plane read from an ESRI ASCII grid (2 cm cells: 3762 triangles) and
+    from an OBJ of two triangles: the sliding brick's positions agree within 1e-9 m over
+    0.3 s (the triangles' planes differ by the rounding of the elevations only)."""
+    from dembox.terrain.raster_io import write_raster
+    from dembox.terrain.surface import GridGeoref
+    th = math.radians(30.0)
+    g = GridGeoref(nrows=20, ncols=100, west=-1.0, north=0.2, dx=0.02, dy=0.02, nodata=-9999.0)
+    e, n = g.cell_centres()
+    E, _ = np.meshgrid(e, n)
+    write_raster(tmp_path / "plane.asc", -math.tan(th) * E, g)
+    x0, x1, z0, z1 = float(e[0]), float(e[-1]), float(-n[0]), float(-n[-1])
+    y0, y1 = -math.tan(th) * x0, -math.tan(th) * x1
+    (tmp_path / "plane.obj").write_text(
+        f"v {x0!r} {y0!r} {z0!r}\nv {x1!r} {y1!r} {z0!r}\nv {x1!r} {y1!r} {z1!r}\nv {x0!r} {y0!r} {z1!r}\n"
+        "f 1 2 3\nf 1 3 4\n")
+    sc, *_ = _incline(30.0, x0=-0.3)
+    text = SCENE.split("[[supports]]")[0]
+    runs = []
+    for support in ('type = "grid"\nfile = "plane.asc"', 'type = "mesh"\nfile = "plane.obj"'):
+        body = sc.bodies[0]
+        doc = (text.format(position=list(body.position), orientation="[0.0, 0.0, -30.0]")
+               + f'[[supports]]\nname = "ground"\n{support}\nmaterial = "forex"\nradius = 0.001\n')
+        path = tmp_path / "scene.toml"
+        path.write_text(doc)
+        from dembox.scenario import load_scenario
+        scene = load_scenario(path)
+        assert scene.supports[0].surface.n_triangles == (2 * 19 * 99 if "grid" in support else 2)
+        _, out = _run(scene, 30000, 1000)
+        runs.append(np.array([r[1] for r in out]))
+    assert np.max(np.abs(runs[0] - runs[1])) < 1e-9
+    assert np.linalg.norm(runs[0][-1] - runs[0][0]) > 0.02          # it slid
+
+
+@pytest.mark.parametrize("height", [0.0045, 0.0])
+def test_a_core_through_a_surface_is_measured_as_through_the_rectangle(height):
+    """dembox run refuses cores that interpenetrate at the start (overlaps.py): a brick
+    whose core goes 2 mm (6.5 mm) below a two-triangle floor is found with the depth the
+    separating-axis test gives for the rectangle of the same floor."""
+    import dataclasses
+
+    from dembox.overlaps import initial_overlaps
+    from dembox.scenario import load_scenario
+    from pathlib import Path
+    sc = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "brick_drop.toml")
+    b = dataclasses.replace(sc.bodies[0], position=(0.1, height, 0.05), orientation=(1.0, 0.0, 0.0, 0.0))
+    sc = dataclasses.replace(sc, bodies=(b,))
+    P = np.array([[-1.0, 0.0, -1.0], [1.0, 0.0, -1.0], [1.0, 0.0, 1.0], [-1.0, 0.0, 1.0]])
+    depths = []
+    for scene in (sc, with_surface(sc, "floor", surface("floor", P, np.array([[0, 1, 2], [0, 2, 3]]), 0.001))):
+        sim = Simulation(build_model(scene))
+        sim.initialise()
+        rep = initial_overlaps(sim)
+        assert len(rep.intersecting) == 1
+        depths.append(rep.intersecting[0][2])
+    assert depths[0] == pytest.approx(0.0065 - height, abs=1e-12)
+    assert depths[1] == pytest.approx(depths[0], abs=1e-12)
