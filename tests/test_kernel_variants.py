@@ -26,7 +26,7 @@ import json, sys, tomli_w
 from dembox.scenario import parse_scenario
 from dembox.model import build_model
 from dembox.engine.simulation import Simulation
-from dembox.engine import broad_phase, groups, history, loop
+from dembox.engine import broad_phase, groups, history, loop, surface
 doc = json.loads(sys.argv[1])
 sim = Simulation(build_model(parse_scenario(tomli_w.dumps(doc), source="<probe>")))
 sim.initialise()
@@ -37,6 +37,9 @@ print(json.dumps({
     # the parallel kernels called from Python (compiled or loaded from the cache when used)
     "parallel_rebuild_kernels": sum(len(k.signatures) for k in (
         broad_phase._pairs_parallel, groups._groups_to_scratch, groups._place_groups, history._transfer_parallel)),
+    # the terrain surfaces' listing (typed only where the scene has a surface: the branch is
+    # pruned on the None argument, groups.surfaces_of)
+    "surface_kernels": sum(len(k.signatures) for k in (surface.surface_pair_groups, surface.surface_near)),
 }))
 """
 
@@ -72,6 +75,7 @@ def test_one_body_compiles_no_parallel_variant():
     assert not got["parallel"] and got["edges"]
     assert got["step_variants"] == [[False, True]]
     assert got["parallel_rebuild_kernels"] == 0
+    assert got["surface_kernels"] == 0              # no terrain surface: none of its listing compiled
 
 
 def test_spheres_on_a_plate_compile_no_edge_kernel():
