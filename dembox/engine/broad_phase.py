@@ -270,7 +270,7 @@ def shape_boxes(geo):
     return np.ascontiguousarray(0.5 * (lo + hi)), np.ascontiguousarray(0.5 * (hi - lo))
 
 
-def body_pairs(geo, pos, wv, wn, skin, active, rot=None, parallel=True):
+def body_pairs(geo, pos, wv, wn, skin, active, rot=None, parallel=True, boxes=None):
     """Sorted (i, j) pairs, i < j, of bodies that may touch before the next rebuild.
 
     active[b] = 0 takes body b out of the scene (a support removed by a stage, a free
@@ -279,7 +279,8 @@ def body_pairs(geo, pos, wv, wn, skin, active, rot=None, parallel=True):
     With rot (the bodies' rotation matrices), free pairs whose bounding spheres
     are close are also tested with their oriented core boxes, which drops most
     of the false neighbours of elongated bodies.  parallel: in threads (False: the serial
-    kernel, the same pairs)."""
+    kernel, the same pairs).  boxes: shape_boxes(geo), when the caller keeps it (it
+    scans every vertex of every shape, a terrain's too)."""
     nfree = int(geo.nfree)
     reach = np.ascontiguousarray(geo.core_radius + geo.radius)
     cell = 2.0 * float(np.max(reach[:nfree], initial=0.0)) + skin
@@ -299,7 +300,7 @@ def body_pairs(geo, pos, wv, wn, skin, active, rot=None, parallel=True):
     empty = np.empty(0, np.int64)
     use_boxes = rot is not None
     if use_boxes:
-        box_c, box_h = shape_boxes(geo)
+        box_c, box_h = shape_boxes(geo) if boxes is None else boxes
     else:
         rot, box_c, box_h = np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros((0, 3))
     surf = geo.body_mesh if np.any(geo.body_mesh >= 0) else None     # groups.surfaces_of

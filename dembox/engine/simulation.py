@@ -105,6 +105,8 @@ class Simulation:
 
     def __init__(self, model: Model):
         self.model = model
+        self._domain_extent = {}        # mark_left_domain's cache
+        self._shape_boxes = None        # broad_phase.shape_boxes, computed at the first rebuild
         geo = model.geometry
         nb = model.nbody
         nv = geo.body_vertices.shape[0]
@@ -286,8 +288,11 @@ class Simulation:
         geo = self.model.geometry
         st = self.state
         self.mark_left_domain()
+        if self._shape_boxes is None:
+            self._shape_boxes = broad_phase.shape_boxes(geo)
         pair_i, pair_j = broad_phase.body_pairs(geo, st.pos, st.world_vertices, st.world_normals, self.skin,
-                                                self.active, st.rot, parallel=self.parallel)
+                                                self.active, st.rot, parallel=self.parallel,
+                                                boxes=self._shape_boxes)
         lists = groups.build_groups(geo, st, self.skin, pair_i, pair_j, self.group_workspace,
                                     parallel=self.parallel)
         new = uninitialised_contacts(lists.body_i.shape[0])
@@ -408,21 +413,29 @@ class Simulation:
         supports = [b for b in range(n, m.nbody) if self.active[b] != 0]
         if n == 0 or not supports:
             return np.zeros(0, np.int64)
-        verts = np.concatenate([st.world_vertices[geo.vert_start[b]:geo.vert_start[b + 1]] for b in supports])
-        rads = np.concatenate([np.full(geo.vert_start[b + 1] - geo.vert_start[b], geo.radius[b])
-                               for b in supports])
         reach = geo.core_radius[:n] + geo.radius[:n]
         margin = self.left_domain_margin()
         pos, vel = st.pos[:n], st.vel[:n]
         g = np.asarray(m.gravity, float)
         gn = float(np.linalg.norm(g))
+        # the supports' extent: fixed while the same supports stand under the same gravity
+        # (a terrain surface has a million vertices: not scanned at every rebuild)
+        key = (tuple(supports), tuple(g.tolist()))
+        if key not in self._domain_extent:
+            verts = np.concatenate([st.world_vertices[geo.vert_start[b]:geo.vert_start[b + 1]] for b in supports])
+            rads = np.concatenate([np.full(geo.vert_start[b + 1] - geo.vert_start[b], geo.radius[b])
+                                   for b in supports])
+            if gn > 0.0:
+                self._domain_extent[key] = float(np.max(verts @ (g / gn) + rads))
+            else:
+                self._domain_extent[key] = (np.min(verts - rads[:, None], axis=0),
+                                            np.max(verts + rads[:, None], axis=0))
         if gn > 0.0:
             down = g / gn
-            lowest = float(np.max(verts @ down + rads))
+            lowest = self._domain_extent[key]
             out = (pos @ down - reach > lowest + margin) & (vel @ down >= 0.0)
         else:
-            lo = np.min(verts - rads[:, None], axis=0)
-            hi = np.max(verts + rads[:, None], axis=0)
+            lo, hi = self._domain_extent[key]
             beyond_hi = (pos - reach[:, None] > hi + margin) & (vel >= 0.0)
             beyond_lo = (pos + reach[:, None] < lo - margin) & (vel <= 0.0)
             out = np.any(beyond_hi | beyond_lo, axis=1)
