@@ -390,6 +390,7 @@ def _run_scenario(scenario, output, *, resume, overwrite, quiet, allow_unstable_
             store = RunStore.open_resume(path, scenario_hash=scenario.canonical_hash)
         except StoreError as exc:
             raise RunError(str(exc)) from exc
+        _check_terrains(path, model)            # before the file is touched (truncate)
         store.truncate_to_checkpoint()
         with read_run(path) as before:
             # the computation the file holds so far (what a killed session did after its
@@ -424,7 +425,8 @@ def _run_scenario(scenario, output, *, resume, overwrite, quiet, allow_unstable_
         try:
             store = RunStore.create(path, scenario_text=scenario.text, scenario_hash=scenario.canonical_hash,
                                     title=scenario.title, model=groups, model_units=units, series=specs,
-                                    attrs=attrs, overwrite=overwrite)
+                                    attrs=attrs, overwrite=overwrite,
+                                    terrains=getattr(model, "terrains", ()))
         except StoreError as exc:
             raise RunError(str(exc)) from exc
         rows.record(sim)
@@ -503,6 +505,23 @@ def _run_scenario(scenario, output, *, resume, overwrite, quiet, allow_unstable_
         store.finish("complete", attrs={"wall_time_last_session": _time.perf_counter() - wall0, **wall_time()})
     return RunResult(path=path, status=status, steps=sim.step, time=sim.time,
                      wall=_time.perf_counter() - wall0, message=message)
+
+
+def _check_terrains(path: Path, model: Model) -> None:
+    """Refuse to resume a run whose terrain files changed since it started (the scenario's
+    hash covers the text of the scenario, not the bytes of the files it names): the terrain
+    surfaces stored in the run file (docs/store.md, "Terrain") must be those of the model,
+    name for name and sha256 for sha256.  Files written before terrains were stored hold
+    none and are resumed when the model has none either."""
+    terrains = tuple(getattr(model, "terrains", ()) or ())
+    with read_run(path) as run:
+        stored = dict(run.terrain_sha256)
+    now = {t.name: t.sha256 for t in terrains}
+    if list(stored) != list(now) or any(stored[n] != now[n] for n in now):
+        changed = sorted(n for n in set(stored) | set(now) if stored.get(n) != now.get(n))
+        raise RunError(f"{path}: the terrain changed since the run started ({', '.join(changed)}: the run file "
+                       f"holds other terrain surfaces than the scenario's files give now, sha256 of the files "
+                       f"read); start a new run (or restore the original terrain files) instead of resuming")
 
 
 def start_overlaps(scenario, model: Model):

@@ -26,11 +26,13 @@ what it stores without touching this module::
 
     with read_run(path) as run:                                # read-only view
         run.status, run.series("energy"), run.checkpoint_attrs
+        run.terrains()                                         # the terrain surfaces stored at creation
 """
 
 from __future__ import annotations
 
 import datetime as _dt
+import json
 import math
 import os
 import pathlib
@@ -75,7 +77,7 @@ RESERVED_ROOT_ATTRS = frozenset(
     }
 )
 #: names at the root of the file that series groups may not use
-RESERVED_GROUPS = frozenset({"scenario", "model", "checkpoint"})
+RESERVED_GROUPS = frozenset({"scenario", "model", "checkpoint", "terrain"})
 
 TMP_SUFFIX = ".tmp"
 _CHUNK_BYTES = 64 * 1024  # target size of one chunk of a series dataset
@@ -409,6 +411,210 @@ def _group_rows(grp: h5py.Group, path: pathlib.Path) -> int:
 
 
 # --------------------------------------------------------------------------
+# terrain surfaces (/terrain/<name>/)
+# --------------------------------------------------------------------------
+
+#: name -> units of the datasets of one /terrain/<name> group (the georef ones under georef/)
+TERRAIN_UNITS = {"vertices": "m", "triangles": "1", "material": "1", "materials": "1", "radius": "m",
+                 "kind": "1", "source": "1", "sha256": "1", "holes": "1", "elevation": "m"}
+GEOREF_UNITS = {"nrows": "1", "ncols": "1", "west": "m", "north": "m", "dx": "m", "dy": "m", "nodata": "m",
+                "origin": "m", "fmt": "1", "geotiff_tags": "1"}
+_COMPRESS_ABOVE = 4096      # elements: larger terrain arrays are stored gzip-compressed (lossless)
+
+
+def _json_tag_value(v: Any) -> Any:
+    """A GeoTIFF tag value as JSON, tagged so that it comes back with its Python type."""
+    if isinstance(v, np.ndarray):
+        return {"__array__": v.tolist(), "dtype": v.dtype.str}
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, bytes):
+        return {"__bytes__": v.hex()}
+    if isinstance(v, tuple):
+        return {"__tuple__": [_json_tag_value(x) for x in v]}
+    if isinstance(v, list):
+        return [_json_tag_value(x) for x in v]
+    if isinstance(v, dict):
+        return {"__dict__": {str(k): _json_tag_value(x) for k, x in v.items()}}
+    if v is None or isinstance(v, (str, bool, int, float)):
+        return v
+    raise StoreError(f"terrain georef geotiff_tags: cannot store a value of type {type(v).__name__}")
+
+
+def _from_json_tag_value(v: Any) -> Any:
+    if isinstance(v, list):
+        return [_from_json_tag_value(x) for x in v]
+    if isinstance(v, dict):
+        if "__array__" in v:
+            return np.array(v["__array__"], dtype=np.dtype(v["dtype"]))
+        if "__bytes__" in v:
+            return bytes.fromhex(v["__bytes__"])
+        if "__tuple__" in v:
+            return tuple(_from_json_tag_value(x) for x in v["__tuple__"])
+        if "__dict__" in v:
+            return {k: _from_json_tag_value(x) for k, x in v["__dict__"].items()}
+    return v
+
+
+def geotiff_tags_json(tags: Mapping) -> str:
+    """The GeoTIFF tags of a GridGeoref as JSON (tag code -> value); geotiff_tags_from_json inverts it."""
+    if not isinstance(tags, Mapping):
+        raise StoreError(f"terrain georef geotiff_tags: expected a dict, found {type(tags).__name__}")
+    return json.dumps({str(k): _json_tag_value(v) for k, v in tags.items()}, sort_keys=False, allow_nan=True)
+
+
+def geotiff_tags_from_json(text: str) -> dict:
+    raw = json.loads(text) if text else {}
+    out = {}
+    for k, v in raw.items():
+        key: Any = int(k) if k.lstrip("-").isdigit() else k
+        out[key] = _from_json_tag_value(v)
+    return out
+
+
+def _encode_terrains(terrains) -> list[tuple[str, list, list]]:
+    """Validate the terrain surfaces (before any file is touched) and turn them into
+    [(name, [(dataset, data, tag, units)], [(georef dataset, data, tag, units)])]."""
+    if terrains is None:
+        return []
+    try:
+        items = list(terrains)
+    except TypeError:
+        raise StoreError(f"terrains: expected a sequence of TerrainSurface, found {type(terrains).__name__}") \
+            from None
+    out = []
+    seen = set()
+    for j, t in enumerate(items):
+        what = f"terrains[{j}]"
+        for attr in ("name", "kind", "vertices", "triangles", "material", "materials", "radius", "source",
+                     "sha256"):
+            if not hasattr(t, attr):
+                raise StoreError(f"{what}: expected a TerrainSurface (no {attr!r})")
+        name = _check_name(t.name, f"{what} name")
+        if name in seen:
+            raise StoreError(f"{what}: terrain name {name!r} given twice")
+        seen.add(name)
+        what = f"terrain {name!r}"
+        if t.kind not in ("mesh", "grid"):
+            raise StoreError(f"{what}: kind: expected \"mesh\" or \"grid\", found {t.kind!r}")
+        v = np.asarray(t.vertices)
+        tri = np.asarray(t.triangles)
+        mat = np.asarray(t.material)
+        if v.ndim != 2 or v.shape[1] != 3 or v.dtype.kind != "f" or not np.all(np.isfinite(v)):
+            raise StoreError(f"{what}: vertices: expected an (nv, 3) array of finite floats, found "
+                             f"{v.dtype} {v.shape}")
+        if tri.ndim != 2 or tri.shape[1] != 3 or tri.dtype.kind not in "iu":
+            raise StoreError(f"{what}: triangles: expected an (nt, 3) integer array, found {tri.dtype} {tri.shape}")
+        if tri.size and (tri.min() < 0 or tri.max() >= v.shape[0]):
+            raise StoreError(f"{what}: triangles: vertex indices must lie in [0, {v.shape[0]})")
+        materials = tuple(t.materials)
+        if not materials or not all(isinstance(m, str) and m and "\n" not in m for m in materials):
+            raise StoreError(f"{what}: materials: expected non-empty names (one line each), found {materials!r}")
+        if mat.shape != (tri.shape[0],) or mat.dtype.kind not in "iu":
+            raise StoreError(f"{what}: material: expected ({tri.shape[0]},) integers, found {mat.dtype} {mat.shape}")
+        if mat.size and (mat.min() < 0 or mat.max() >= len(materials)):
+            raise StoreError(f"{what}: material: indices must lie in [0, {len(materials)})")
+        radius = float(t.radius)
+        if not math.isfinite(radius) or radius < 0:
+            raise StoreError(f"{what}: radius: expected a finite number >= 0 (m), found {t.radius!r}")
+        for attr in ("source", "sha256"):
+            if not isinstance(getattr(t, attr), str):
+                raise StoreError(f"{what}: {attr}: expected a string")
+        entries = [("vertices", np.ascontiguousarray(v), "ndarray"),
+                   ("triangles", np.ascontiguousarray(tri), "ndarray"),
+                   ("material", np.ascontiguousarray(mat), "ndarray"),
+                   ("materials", "\n".join(materials), "str"),
+                   ("radius", radius, "float"),
+                   ("kind", t.kind, "str"), ("source", t.source, "str"), ("sha256", t.sha256, "str"),
+                   ("holes", int(getattr(t, "holes", 0)), "int")]
+        elevation = getattr(t, "elevation", None)
+        georef = getattr(t, "georef", None)
+        geo_entries = []
+        if elevation is not None:
+            e = np.asarray(elevation)
+            if e.ndim != 2 or e.dtype.kind != "f":
+                raise StoreError(f"{what}: elevation: expected an (nrows, ncols) float array, found {e.dtype} {e.shape}")
+            entries.append(("elevation", np.ascontiguousarray(e), "ndarray"))
+        if georef is not None:
+            nrows, ncols = int(georef.nrows), int(georef.ncols)
+            if elevation is not None and np.shape(elevation) != (nrows, ncols):
+                raise StoreError(f"{what}: elevation: expected shape ({nrows}, {ncols}) (the georef's), "
+                                 f"found {np.shape(elevation)}")
+            origin = np.asarray(georef.origin, np.float64)
+            if origin.shape != (3,):
+                raise StoreError(f"{what}: georef origin: expected 3 numbers (E, Z, N)")
+            geo_entries = [("nrows", nrows, "int"), ("ncols", ncols, "int"),
+                           ("west", float(georef.west), "float"), ("north", float(georef.north), "float"),
+                           ("dx", float(georef.dx), "float"), ("dy", float(georef.dy), "float"),
+                           ("origin", origin, "ndarray"), ("fmt", str(georef.fmt), "str"),
+                           ("geotiff_tags", geotiff_tags_json(georef.geotiff_tags), "str")]
+            if georef.nodata is not None:
+                geo_entries.append(("nodata", float(georef.nodata), "float"))
+        out.append((name, [(n, d, tag, TERRAIN_UNITS[n]) for n, d, tag in entries],
+                    [(n, d, tag, GEOREF_UNITS[n]) for n, d, tag in geo_entries]))
+    return out
+
+
+def _write_terrain_value(group: h5py.Group, name: str, data: Any, tag: str, units: str) -> None:
+    if tag == "ndarray" and np.size(data) > _COMPRESS_ABOVE:
+        ds = group.create_dataset(name, data=data, compression="gzip", compression_opts=4, shuffle=True)
+        ds.attrs["units"] = units
+        ds.attrs["pytype"] = tag
+        return
+    if tag == "int":
+        data = np.int64(data)
+    elif tag == "float":
+        data = np.float64(data)
+    _write_value(group, name, data, tag, units)
+
+
+def _write_terrains(f: h5py.File, encoded) -> None:
+    if not encoded:
+        return
+    tg = f.create_group("terrain")
+    tg.attrs["role"] = "terrain"
+    tg.attrs["names"] = "\n".join(name for name, _, _ in encoded)
+    for k, (name, entries, geo_entries) in enumerate(encoded):
+        g = tg.create_group(name)
+        g.attrs["role"] = "terrain_surface"
+        g.attrs["index"] = np.int64(k)
+        for n, data, tag, units in entries:
+            _write_terrain_value(g, n, data, tag, units)
+        if geo_entries:
+            gg = g.create_group("georef")
+            for n, data, tag, units in geo_entries:
+                _write_terrain_value(gg, n, data, tag, units)
+
+
+def _terrain_names(f: h5py.File) -> list[str]:
+    if "terrain" not in f:
+        return []
+    names = _py_attr(f["terrain"].attrs.get("names", ""))
+    return [n for n in str(names).split("\n") if n] if names else sorted(f["terrain"].keys())
+
+
+def _read_terrain(g: h5py.Group):
+    """A TerrainSurface from a /terrain/<name> group (arrays with the stored dtypes and bits)."""
+    from dembox.terrain.surface import GridGeoref, TerrainSurface
+
+    d = {n: _decode_dataset(ds) for n, ds in g.items() if isinstance(ds, h5py.Dataset)}
+    georef = None
+    if "georef" in g:
+        r = {n: _decode_dataset(ds) for n, ds in g["georef"].items()}
+        georef = GridGeoref(nrows=int(r["nrows"]), ncols=int(r["ncols"]), west=float(r["west"]),
+                            north=float(r["north"]), dx=float(r["dx"]), dy=float(r["dy"]),
+                            nodata=float(r["nodata"]) if "nodata" in r else None,
+                            origin=tuple(float(x) for x in np.asarray(r["origin"], float)),
+                            fmt=str(r["fmt"]), geotiff_tags=geotiff_tags_from_json(str(r["geotiff_tags"])))
+    mats = str(d["materials"])
+    return TerrainSurface(name=g.name.rsplit("/", 1)[-1], kind=str(d["kind"]), vertices=d["vertices"],
+                          triangles=d["triangles"], material=d["material"],
+                          materials=tuple(mats.split("\n")) if mats else (), radius=float(d["radius"]),
+                          source=str(d["source"]), sha256=str(d["sha256"]), georef=georef,
+                          elevation=d.get("elevation"), holes=int(d.get("holes", 0)))
+
+
+# --------------------------------------------------------------------------
 # writer
 # --------------------------------------------------------------------------
 
@@ -456,8 +662,13 @@ class RunStore:
         series: dict[str, dict[str, SeriesSpec]],
         attrs: dict | None = None,
         overwrite: bool = False,
+        terrains=(),
     ) -> "RunStore":
         """Create a new run file (atomically: the file appears complete or not at all).
+
+        ``terrains``: the terrain surfaces of the model (dembox.terrain.TerrainSurface, one
+        per terrain support, in support order), stored under ``/terrain/<name>/`` so that
+        the file needs no terrain file to be analysed (docs/store.md, "Terrain").
 
         Raises StoreError, without creating or touching any file, if the
         inputs are invalid, or if ``path`` exists and ``overwrite`` is false.
@@ -515,6 +726,8 @@ class RunStore:
                 _check_name(name, f"series[{g!r}] dataset")
                 specs[g][name] = _normalize_spec(spec, f"series {g}/{name}")
 
+        terrain_enc = _encode_terrains(terrains)
+
         if path.exists() or path.is_symlink():
             if not overwrite:
                 raise StoreError(f"{path}: file exists (pass overwrite=True / --overwrite to replace it)")
@@ -567,6 +780,7 @@ class RunStore:
                         )
                         ds.attrs["units"] = spec.units
                         ds.attrs["long_name"] = spec.description or name
+                _write_terrains(f, terrain_enc)
             _fsync_file(tmp)
             if overwrite:
                 os.replace(tmp, path)
@@ -901,6 +1115,11 @@ class RunFile:
                         self.model_units[name] = _py_attr(obj.attrs.get("units", ""))
                 f["model"].visititems(visit)
             self.series_groups: list[str] = _series_groups(f)
+            #: names of the terrain surfaces stored in /terrain, in support order ([] for none)
+            self.terrain_names: list[str] = _terrain_names(f)
+            #: name -> sha256 of the terrain file(s) each was read from
+            self.terrain_sha256: dict[str, str] = {
+                n: f["terrain"][n]["sha256"].asstr()[()] for n in self.terrain_names}
             self.has_checkpoint: bool = "checkpoint" in f
             self.checkpoint_attrs: dict[str, Any] = _attrs_dict(f["checkpoint"]) if self.has_checkpoint else {}
             self.checkpoint_units: dict[str, str] = (
@@ -981,6 +1200,20 @@ class RunFile:
         if "checkpoint" not in f:
             raise StoreError(f"{self.path}: no checkpoint")
         return {n: _decode_dataset(ds) for n, ds in f["checkpoint"].items()}
+
+    def terrains(self, names=None) -> dict:
+        """name -> dembox.terrain.TerrainSurface of every terrain surface stored at creation, in
+        support order (``{}`` for a run without terrain, or a file written before terrains
+        were stored); ``names`` restricts to some.  Read now from the file: vertices,
+        triangles, material, elevation with the stored dtypes and bits."""
+        f = self._file()
+        want = self.terrain_names if names is None else list(names)
+        out = {}
+        for n in want:
+            if n not in self.terrain_names:
+                raise StoreError(f"{self.path}: no terrain {n!r} (terrains: {', '.join(self.terrain_names) or 'none'})")
+            out[n] = _read_terrain(f["terrain"][n])
+        return out
 
 
 def read_run(path) -> RunFile:
