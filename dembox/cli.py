@@ -296,8 +296,11 @@ def _progress(label: str, quiet: bool):
               help="Time series on every N-th snapshot (the last always included).")
 @click.option("--no-series", is_flag=True, help="Deposit only, no time series.")
 @click.option("--json", "as_json", is_flag=True, help="Print the metrics as JSON instead of a table.")
+@click.option("--raster", type=click.Choice(["both", "tif", "asc", "none"]), default="both", show_default=True,
+              help="On a terrain: the thickness map as a raster in the terrain's georeference, beside the "
+                   "NetCDF file: <stem>_thickness.tif (GeoTIFF) and/or <stem>_thickness.asc (ESRI ASCII).")
 @click.option("--quiet", "-q", is_flag=True, help="No progress line.")
-def analyse(runfile, output, at_time, scenario, every, no_series, as_json, quiet):
+def analyse(runfile, output, at_time, scenario, every, no_series, as_json, raster, quiet):
     """Deposit metrics, maps, outlines and time series of RUNFILE, to NetCDF (docs/analysis.md)."""
     from .analysis.analyse import AnalysisError, analyse_run
     from .analysis.maps import GridError
@@ -322,11 +325,24 @@ def analyse(runfile, output, at_time, scenario, every, no_series, as_json, quiet
         write_dataset(ds, out)
     except OSError as exc:
         _fail(f"{out}: cannot write the NetCDF file ({exc})")
+    rasters = []
+    terrain = a.deposit.get("terrain")
+    if terrain is not None and raster != "none":
+        from .analysis.terrain import write_thickness_rasters
+        stem = out.stem[: -len("_metrics")] if out.stem.endswith("_metrics") else out.stem
+        formats = ("tif", "asc") if raster == "both" else (raster,)
+        try:
+            rasters = write_thickness_rasters(terrain["map"], out.with_name(stem + "_thickness"), formats,
+                                              elevation=terrain["elevation"])
+        except (OSError, ValueError) as exc:
+            _fail(f"{out.with_name(stem + '_thickness')}: cannot write the thickness raster ({exc})")
     if as_json:
-        click.echo(metrics_json(ds, {"output": str(out)}))
+        click.echo(metrics_json(ds, {"output": str(out), "rasters": [str(p) for p in rasters]}))
     else:
         click.echo(metrics_table(ds))
         click.echo(f"-> {out}")
+        for p in rasters:
+            click.echo(f"-> {p}")
 
 
 @main.command()
@@ -379,7 +395,8 @@ def export(runfile, vtk_dir, every, times, detail, quiet):
     from .analysis.frame import removal_stages
     from .analysis.series import stage_of_steps
     from .analysis.vtk import export_vtk
-    from .scenario import ScenarioError, parse_scenario
+    from .analysis.terrain import parse_stored_scenario
+    from .scenario import ScenarioError
     from .store import StoreError, read_run
     try:
         run = read_run(runfile)
@@ -396,23 +413,29 @@ def export(runfile, vtk_dir, every, times, detail, quiet):
             if rows[-1] != t.shape[0] - 1:
                 rows.append(t.shape[0] - 1)
         try:
-            sc = parse_scenario(run.scenario_text, source=str(run.attrs.get("source", runfile)))
+            sc = parse_stored_scenario(run.scenario_text, str(run.attrs.get("source", runfile)))
         except ScenarioError as exc:
             _fail(f"{runfile}: the scenario it holds: {exc}")
         removed = removal_stages(sc)
-        names = [s.name for s in sc.supports]
+        # the supports stored as bodies (/model/supports) by index; terrains go to their own files
+        stored = run.model["supports"]["name"]
+        stored = str(stored).split("\n") if str(stored) else []
+        tnames = set(run.terrain_names)
+        names = list(stored)
         nstages = len(sc.run_stages())
         dt = run.attrs.get("dt")
         steps = np.rint(t[rows] / float(dt)).astype(np.int64) if dt else np.zeros(len(rows), np.int64)
         ends = (np.asarray(run.series("stages")["end_step"], np.int64)
                 if "stages" in run.series_groups and run.rows("stages") else np.zeros(0, np.int64))
         stage_of_row = np.minimum(stage_of_steps(steps, ends), nstages - 1)
-        sets = {int(k): [i for i, n in enumerate(names) if removed.get(n, nstages) > k]
+        sets = {int(k): [i for i, n in enumerate(names) if removed.get(n, nstages) > k and n not in tnames]
                 for k in sorted(set(int(x) for x in stage_of_row))}
+        terrain_stages = {n: removed.get(n, nstages) for n in run.terrain_names}
         stem = Path(runfile).stem
         try:
             written = export_vtk(run, vtk_dir, stem, rows, stage_of_row, sets,
-                                 progress=_progress("VTK, snapshots", quiet), detail=detail)
+                                 progress=_progress("VTK, snapshots", quiet), detail=detail,
+                                 terrain_until=terrain_stages)
         except OSError as exc:
             _fail(f"{vtk_dir}: cannot write ({exc})")
     click.echo(f"{len(rows)} snapshots, {len(written)} files -> {Path(vtk_dir) / (stem + '.pvd')}")

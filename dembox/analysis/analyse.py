@@ -15,12 +15,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..scenario import ScenarioError, load_scenario, parse_scenario
+from ..scenario import ScenarioError
 from ..store import StoreError, read_run
 from . import geometry
 from .deposit import deposit_metrics, snapshot_velocities
 from .frame import Settings, resolve, surface_indices
 from .series import time_series
+from .terrain import TerrainContext, analysis_table_sets, parse_stored_scenario
 
 
 class AnalysisError(Exception):
@@ -43,24 +44,61 @@ class Analysis:
     series: dict | None            # time_series()
     stage_names: list = field(default_factory=list)
     attrs: dict = field(default_factory=dict)
+    terrain_names: list = field(default_factory=list)   # the terrains of the supporting surface
 
     @property
     def metrics(self) -> dict:
         return self.deposit["metrics"]
 
 
+def _read_scenario_text(path) -> str:
+    """The text of a scenario file (ScenarioError as load_scenario words it)."""
+    import os
+    source = os.fspath(path)
+    try:
+        with open(source, "rb") as fh:
+            raw = fh.read()
+    except OSError as e:
+        raise ScenarioError(source, "a readable scenario file", e.strerror or type(e).__name__,
+                            source=source) from None
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ScenarioError(source, "UTF-8 text", f"invalid byte at offset {e.start}", source=source) from None
+
+
 def _scenario_of(run, scenario_path):
+    """(scenario, its TOML text): the run's stored scenario, or scenario_path's [analysis] on the
+    same simulation.  Neither reads the terrain files a scenario names (the run file holds
+    their surfaces)."""
     source = str(run.attrs.get("source", run.path))
     if scenario_path is not None:
-        sc = load_scenario(scenario_path)
+        text = _read_scenario_text(scenario_path)
+        sc = parse_stored_scenario(text, str(scenario_path))
         if sc.canonical_hash != run.scenario_hash:
             raise AnalysisError(f"{scenario_path}: expected the scenario of the run (canonical hash "
                                 f"{run.scenario_hash[:12]}; only [analysis] may differ), found hash "
                                 f"{sc.canonical_hash[:12]}")
-        return sc
+        return sc, text
     if not run.scenario_text:
         raise AnalysisError(f"{run.path}: the run file holds no scenario")
-    return parse_scenario(run.scenario_text, source=source)
+    return parse_stored_scenario(run.scenario_text, source), run.scenario_text
+
+
+def terrain_context(run, sc, text, settings) -> TerrainContext | None:
+    """The terrains of the run that belong to the supporting surface: those named in it
+    (analysis.surface, or by default every support that stays), and, when analysis.surface is
+    not given, every stored terrain the scenario does not remove.  None without any."""
+    names = run.terrain_names
+    if not names:
+        return None
+    chosen = [n for n in names if n in settings.surface
+              or (sc.analysis.surface is None and n not in settings.removed)]
+    if not chosen:
+        return None
+    surf = run.terrains(chosen)
+    return TerrainContext(terrains=[surf[n] for n in chosen], names=chosen,
+                          explicit_direction=analysis_table_sets(text, "downstream"))
 
 
 def _release_time(run, sc, settings) -> float:
@@ -88,16 +126,20 @@ def analyse_run(path, *, time: float | None = None, scenario: str | None = None,
     with run:
         if "snapshots" not in run.series_groups or run.rows("snapshots") == 0:
             raise AnalysisError(f"{path}: the run file holds no snapshot yet")
-        sc = _scenario_of(run, scenario)
+        sc, text = _scenario_of(run, scenario)
         geo = geometry.free_bodies(run)
         settings = resolve(sc, geo)
         sgeo, spos, squat = geometry.supports(run)
-        missing = [n for n in settings.surface if n not in sgeo.names and not any(c in n for c in "*?[")]
+        tnames = set(run.terrain_names)
+        missing = [n for n in settings.surface if n not in sgeo.names and n not in tnames
+                   and not any(c in n for c in "*?[")]
         if missing:
             raise ScenarioError("analysis.surface", "names of supports of the run",
                                 ", ".join(repr(n) for n in missing), source=sc.source)
-        sidx = surface_indices(settings, sgeo.names)
+        # a terrain is analysed from its triangles (dembox.analysis.terrain), not as a body
+        sidx = [i for i in surface_indices(settings, sgeo.names) if sgeo.names[i] not in tnames]
         surface = (sgeo.subset(sidx), spos[sidx], squat[sidx])
+        terrain = terrain_context(run, sc, text, settings)
         times = np.asarray(run.series("snapshots", names=["time"])["time"], float)
         if time is None:
             row = times.shape[0] - 1
@@ -109,17 +151,18 @@ def analyse_run(path, *, time: float | None = None, scenario: str | None = None,
             row = _nearest_row(times, time)
         s = run.series("snapshots", rows=slice(row, row + 1))
         release_time = _release_time(run, sc, settings)
-        release_pos = None
+        release_pos = release_quat = None
         if math.isfinite(release_time) and release_time <= times[row] + 1e-12:
             r0 = _nearest_row(times, release_time)
-            release_pos = run.series("snapshots", names=["position"], rows=slice(r0, r0 + 1))["position"][0]
+            s0 = run.series("snapshots", names=["position", "orientation"], rows=slice(r0, r0 + 1))
+            release_pos, release_quat = s0["position"][0], s0["orientation"][0]
         vel, angvel = snapshot_velocities(s)
         dep = deposit_metrics(geo, s["position"][0], s["orientation"][0], vel, angvel, settings, surface,
-                              release_pos)
+                              release_pos, release_quat, terrain=terrain)
         ser = time_series(run, geo, settings, every=series_every, progress=progress) if series else None
         names = [st.name for st in sc.run_stages()]
         return Analysis(path=str(path), title=run.title, status=run.status, dembox_version=run.dembox_version,
                         scenario_source=sc.source, settings=settings, snapshot_row=row,
                         snapshot_time=float(times[row]), final=row == times.shape[0] - 1,
                         release_time=release_time, deposit=dep, series=ser, stage_names=names,
-                        attrs=dict(run.attrs))
+                        attrs=dict(run.attrs), terrain_names=list(terrain.names) if terrain else [])

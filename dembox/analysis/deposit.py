@@ -118,14 +118,20 @@ def angle_below_horizontal(x0, y0, x1, y1) -> float:
     return math.degrees(math.atan2(y0 - y1, x1 - x0))
 
 
-def deposit_metrics(geo, pos, quat, vel, angvel, settings, surface, release_pos=None) -> dict:
+def deposit_metrics(geo, pos, quat, vel, angvel, settings, surface, release_pos=None, release_quat=None,
+                    terrain=None) -> dict:
     """Metrics, maps and outlines of the deposit at one snapshot.
 
     geo: BodyGeometry of the free bodies; pos, quat, vel, angvel: their state (world);
     surface: (BodyGeometry, positions, orientations) of the supporting-surface supports;
-    release_pos: positions of the free bodies at the release (for phi_CM), or None.
+    release_pos, release_quat: positions and orientations of the free bodies at the release
+    (for phi_CM; the orientations for the top of the source on a terrain), or None;
+    terrain: a dembox.analysis.terrain.TerrainContext when terrain surfaces are part of the
+    supporting surface (their triangles join it; the metrics follow the terrain definitions
+    and a thickness map on the terrain's grid is made: docs/analysis.md, "Terrain").
     Returns {"metrics": {name: value}, "grid": Grid or None, "fields": ..., "classes": ...,
-    "outlines": ..., "bodies": {"in_box", "moving", "deposit", "outside"} (bool arrays)}."""
+    "outlines": ..., "bodies": {"in_box", "moving", "deposit", "outside"} (bool arrays),
+    and with a terrain "terrain": dembox.analysis.terrain.terrain_deposit()'s result}."""
     frame = settings.frame
     pos = np.asarray(pos, float)
     n = geo.n
@@ -147,6 +153,18 @@ def deposit_metrics(geo, pos, quat, vel, angvel, settings, surface, release_pos=
     grid = grid_around(lo[:, [0, 2]].min(axis=0), hi[:, [0, 2]].max(axis=0), settings.cell, settings.subsamples)
     sgeo, spos, squat = surface
     SV, SN = posed(sgeo, spos, squat, frame) if sgeo.n else (np.zeros((0, 3)), np.zeros((0, 3)))
+    if terrain is not None:
+        # the terrain's triangles join the supporting surface, over the grid and upstream of it
+        # (the surface along the axis, from the release, for the longitudinal figure)
+        from .terrain import surface_with_terrain
+        up = [grid.x0]
+        if settings.release_point is not None:
+            up.append(float(settings.release_point[0]))
+        if release_pos is not None:
+            up.append(float(frame.to_frame(np.asarray(release_pos, float)[idx])[:, 0].min()))
+        bounds = (min(up) - 2 * grid.cell, min(grid.z0, -grid.cell), grid.x0 + grid.nx * grid.cell,
+                  max(grid.z0 + grid.nz * grid.cell, grid.cell))
+        sgeo, SV, SN = surface_with_terrain(terrain, frame, sgeo, SV, SN, bounds)
     f = fields(grid, sub, V, N, sgeo, SV, SN)
     c = classify(grid, f["areal_density"], settings.edge_density, settings.join_distance,
                  settings.min_cluster_fraction, settings.density_window)
@@ -210,6 +228,10 @@ def deposit_metrics(geo, pos, quat, vel, angvel, settings, surface, release_pos=
     if settings.release_point is not None:
         m["phi_app"] = angle_below_horizontal(m["x_release"], m["y_release"], m["R"], y_front)
     out["surface_long"] = _surface_long(grid, sgeo, SV, SN, (m["x_release"], m["x_cm_initial"]))
+    if terrain is not None:
+        from .terrain import terrain_deposit
+        out["terrain"] = terrain_deposit(terrain, settings, geo, pos, quat, idx, dep, sub, V, dsub, dV,
+                                         (sgeo, SV, SN), surface, release_pos, release_quat, m)
     return out
 
 

@@ -21,6 +21,7 @@ from .. import __version__
 from .deposit import INTEGER_METRICS, METRICS
 from .maps import CELL_CLASSES
 from .series import ENERGY, SERIES
+from .terrain import TERRAIN_LONG_NAMES, TERRAIN_MAPS, TERRAIN_METRICS
 
 #: the metrics of Fig. 9, in the order of the paper's Figs. 13 and 16
 CONTRACT = ("L", "R", "W", "H", "X_CM", "phi_CM", "phi_app")
@@ -51,7 +52,10 @@ def to_dataset(a) -> xr.Dataset:
     dep = a.deposit
     grid = dep["grid"]
     data_vars = {}
+    terrain = dep.get("terrain")
+    long_names = dict(TERRAIN_LONG_NAMES) if terrain is not None else {}
     for name, (units, long_name) in METRICS.items():
+        long_name = long_names.get(name, long_name)
         v = dep["metrics"][name]
         if name in INTEGER_METRICS:
             data_vars[name] = _var(np.int32(v), (), units, long_name)
@@ -78,6 +82,9 @@ def to_dataset(a) -> xr.Dataset:
         coords["x_long"] = _var(sl["x"], ("x_long",), "m", "x along the axis z = 0, from upstream of the "
                                 "release to the deposit's end")
         data_vars["surface_long"] = _var(sl["y"], ("x_long",), "m", "supporting surface along the axis z = 0")
+    terrain_attrs = {}
+    if terrain is not None:
+        terrain_attrs = _terrain_variables(terrain, data_vars, coords)
     ser = a.series
     if ser is not None:
         coords["time"] = _var(np.asarray(ser["time"], float), ("time",), "s", "simulated time of the snapshot",
@@ -108,7 +115,46 @@ def to_dataset(a) -> xr.Dataset:
         "energy_closure_source": ser["energy_source"] if ser is not None else "none",
     }
     attrs.update(s.as_attrs())
+    attrs["metrics_definitions"] = ("terrain (docs/analysis.md, Terrain): along the flow direction, from the "
+                                    "top of the source" if terrain is not None else
+                                    "device (Fig. 9; docs/device.md): along the frame's x, from its origin")
+    attrs.update(terrain_attrs)
     return xr.Dataset(data_vars=data_vars, coords=coords, attrs=attrs)
+
+
+def _terrain_variables(terrain: dict, data_vars: dict, coords: dict) -> dict:
+    """The terrain scalars and maps (dims map_z, map_x) into data_vars / coords; returns the
+    global attributes that describe them (the map's georeference among them)."""
+    from ..store import geotiff_tags_json
+    for name, (units, long_name) in TERRAIN_METRICS.items():
+        data_vars[name] = _var(np.float64(terrain["metrics"][name]), (), units, long_name)
+    tmap = terrain["map"]
+    g = tmap.grid
+    r0, r1, c0, c1 = tmap.window
+    gr = g.georef
+    coords["map_x"] = _var(g.x[c0:c1], ("map_x",), "m", "world x of the map cells' centres (map grid columns)")
+    coords["map_z"] = _var(g.z[r0:r1], ("map_z",), "m", "world z of the map cells' centres (map grid rows, "
+                           "north to south)")
+    coords["easting"] = _var(g.x[c0:c1] + gr.origin[0], ("map_x",), "m", "easting of the map cells' centres",
+                             standard_name="projection_x_coordinate")
+    coords["northing"] = _var(-g.z[r0:r1] + gr.origin[2], ("map_z",), "m", "northing of the map cells' centres",
+                              standard_name="projection_y_coordinate")
+    for name, (key, units, long_name) in TERRAIN_MAPS.items():
+        data_vars[name] = _var(np.asarray(getattr(tmap, key), float), ("map_z", "map_x"), units, long_name,
+                               coordinates="northing easting")
+    return {"terrain_names": "\n".join(terrain["names"]),
+            "terrain_flow_direction_from": terrain["flow_direction_from"],
+            "terrain_release_point_from": terrain["apex_from"],
+            "terrain_map_grid": g.source,
+            "terrain_map_nrows": int(g.nrows), "terrain_map_ncols": int(g.ncols),
+            "terrain_map_window": np.array([r0, r1, c0, c1], np.int64),
+            "terrain_map_west": float(gr.west), "terrain_map_north": float(gr.north),
+            "terrain_map_dx": float(gr.dx), "terrain_map_dy": float(gr.dy),
+            "terrain_map_origin": np.asarray(gr.origin, float),
+            "terrain_map_nodata": float(gr.nodata) if gr.nodata is not None else float("nan"),
+            "terrain_map_geotiff_tags": geotiff_tags_json(gr.geotiff_tags or {}),
+            "terrain_map_subsamples": int(tmap.sub),
+            "terrain_map_seconds": float(tmap.seconds)}
 
 
 def write_dataset(ds: xr.Dataset, path) -> Path:

@@ -2,7 +2,8 @@
 
 One file: the deposit map with its outlines (Fig. 12a), the longitudinal
 profile with the travel angles (Figs. 9, 12b), the front velocity against the
-front position (Figs. 12c, 14c) and the energy budget against time.  Several
+front position (Figs. 12c, 14c) and the energy budget against time; on a terrain also the
+thickness map over the terrain's hillshade and contours, and a section along the flow.  Several
 files: the same per case, plus figures comparing the cases (metrics as in
 Figs. 13 and 16, outlines, profiles, front velocities).
 """
@@ -179,7 +180,120 @@ def energy(ds, path, name: str = ""):
     _save(plt, fig, path)
 
 
-FIGURES = {"deposit_map": deposit_map, "profile": profile, "front_velocity": front_velocity, "energy": energy}
+def hillshade(elevation: np.ndarray, dx: float, dy: float, azimuth: float = 315.0, altitude: float = 45.0):
+    """Shading in [0, 1] of an elevation map whose rows run north to south (cell sizes dx
+    along the easting, dy along the northing), lit from `azimuth` (degrees clockwise from
+    north) at `altitude` above the horizon; NaN where the elevation is."""
+    z = np.asarray(elevation, float)
+    if z.shape[0] < 2 or z.shape[1] < 2:
+        return np.full(z.shape, np.nan)
+    dz_drow, dz_de = np.gradient(z, dy, dx)
+    dz_dn = -dz_drow
+    az, alt = math.radians(azimuth), math.radians(altitude)
+    light = np.array([math.cos(alt) * math.sin(az), math.cos(alt) * math.cos(az), math.sin(alt)])
+    norm = np.sqrt(dz_de ** 2 + dz_dn ** 2 + 1.0)
+    return np.clip((-dz_de * light[0] - dz_dn * light[1] + light[2]) / norm, 0.0, 1.0)
+
+
+def terrain_map(ds, path, name: str = ""):
+    """The thickness map over the terrain's hillshade and contours (map coordinates), with
+    the deposit's outline, the top of the source, the farthest point, the centres of mass and
+    the flow direction."""
+    plt = _plt()
+    E, N = ds["easting"].values, ds["northing"].values
+    a = ds.attrs
+    dx, dy = float(a.get("terrain_map_dx", 1.0)), float(a.get("terrain_map_dy", 1.0))
+    z0 = float(np.asarray(a.get("terrain_map_origin", [0.0, 0.0, 0.0]))[1])
+    ground = ds["terrain_ground"].values + z0
+    thick = ds["terrain_thickness"].values
+    extent = [E[0] - dx / 2, E[-1] + dx / 2, N[-1] - dy / 2, N[0] + dy / 2]
+    fig, ax = plt.subplots(figsize=(8, 7), dpi=120)
+    ax.imshow(hillshade(ground, dx, dy), cmap="gray", vmin=0, vmax=1, origin="upper", extent=extent,
+              interpolation="nearest")
+    ok = np.isfinite(ground)
+    if ok.sum() > 4 and np.nanmax(ground) > np.nanmin(ground) and E.size > 1 and N.size > 1:
+        cs = ax.contour(E, N, ground, levels=10, colors="0.25", linewidths=0.5)
+        ax.clabel(cs, fontsize=6, fmt="%.4g")
+    H = float(np.nanmax(thick)) if np.isfinite(thick).any() else 0.0
+    scale, unit = (1000.0, "mm") if H < 1.0 else (1.0, "m")
+    shown = np.ma.masked_where(~(thick > 0), thick * scale)
+    im = ax.imshow(shown, cmap="viridis", origin="upper", extent=extent, interpolation="nearest", alpha=0.9)
+    fig.colorbar(im, ax=ax, label=f"thickness above the ground ({unit})", shrink=0.8)
+    if (thick > 0).any() and E.size > 1 and N.size > 1:
+        ax.contour(E, N, (thick > 0).astype(float), levels=[0.5], colors="k", linewidths=1.0)
+    pt = {k: (_val(ds, f"{k}_easting"), _val(ds, f"{k}_northing")) for k in ("release", "far", "cm", "cm_initial")}
+    if all(map(math.isfinite, pt["release"] + pt["far"])):
+        ax.plot(*zip(pt["release"], pt["far"]), "--", color="tab:orange", lw=1,
+                label=f"R = {_val(ds, 'R'):.4g} m, phi_app = {_val(ds, 'phi_app'):.1f} deg")
+        ax.plot(*pt["release"], "^", color="tab:orange", mec="k", label="top of the source")
+        ax.plot(*pt["far"], "X", color="tab:red", mec="k", label="farthest point")
+    if all(map(math.isfinite, pt["cm_initial"] + pt["cm"])):
+        ax.annotate("", xy=pt["cm"], xytext=pt["cm_initial"],
+                    arrowprops=dict(arrowstyle="->", color="tab:blue", lw=1.5))
+        ax.plot(*pt["cm_initial"], "o", color="w", mec="tab:blue", label="centre of mass at the release")
+        ax.plot(*pt["cm"], "o", color="tab:blue", mec="k",
+                label=f"centre of mass, phi_CM = {_val(ds, 'phi_CM'):.1f} deg")
+    ax.set_xlim(extent[0], extent[1])
+    ax.set_ylim(extent[2], extent[3])
+    ax.set_xlabel("easting (m)")
+    ax.set_ylabel("northing (m)")
+    ax.set_aspect("equal")
+    ax.ticklabel_format(useOffset=False, style="plain")
+    ax.set_title(f"{name or _label(ds, 'deposit on the terrain')}\nL = {_val(ds, 'L'):.4g} m, "
+                 f"W = {_val(ds, 'W'):.4g} m along / across the flow (azimuth "
+                 f"{_val(ds, 'flow_azimuth'):.0f} deg), H = {_val(ds, 'map_H') * scale:.3g} {unit}", fontsize=9)
+    ax.legend(fontsize=7, loc="best")
+    _save(plt, fig, path)
+
+
+def terrain_profile(ds, path, name: str = ""):
+    """The ground and the deposit's top along the line from the top of the source through the
+    farthest point (nearest map cells), with the lines of phi_app and phi_CM."""
+    plt = _plt()
+    a = ds.attrs
+    E, N = ds["easting"].values, ds["northing"].values
+    dx, dy = float(a.get("terrain_map_dx", 1.0)), float(a.get("terrain_map_dy", 1.0))
+    z0 = float(np.asarray(a.get("terrain_map_origin", [0.0, 0.0, 0.0]))[1])
+    e0, n0 = _val(ds, "release_easting"), _val(ds, "release_northing")
+    e1, n1 = _val(ds, "far_easting"), _val(ds, "far_northing")
+    fig, ax = plt.subplots(figsize=(9, 4.5), dpi=120)
+    if all(map(math.isfinite, (e0, n0, e1, n1))) and (e1 != e0 or n1 != n0):
+        length = math.hypot(e1 - e0, n1 - n0)
+        ue, un = (e1 - e0) / length, (n1 - n0) / length
+        s = np.arange(-0.1 * length, 1.15 * length, 0.5 * min(dx, dy))
+        pe, pn = e0 + s * ue, n0 + s * un
+        c = np.rint((pe - E[0]) / dx).astype(int)
+        r = np.rint((N[0] - pn) / dy).astype(int)
+        inside = (c >= 0) & (c < E.size) & (r >= 0) & (r < N.size)
+        g = np.full(s.shape, np.nan)
+        top = np.full(s.shape, np.nan)
+        g[inside] = ds["terrain_ground"].values[r[inside], c[inside]] + z0
+        top[inside] = ds["terrain_top"].values[r[inside], c[inside]] + z0
+        ax.plot(s, g, color="0.3", lw=1.2, label="ground")
+        okt = np.isfinite(top) & np.isfinite(g)
+        ax.fill_between(s, g, np.where(okt, top, g), where=okt, color="tan", alpha=0.9,
+                        label="deposit (highest point of the cell)")
+        ax.plot([0, _val(ds, "R")], [_val(ds, "release_elevation"), _val(ds, "far_elevation")], "-o",
+                color="tab:orange", ms=3, label=f"phi_app = {_val(ds, 'phi_app'):.1f} deg")
+        ce0, cn0 = _val(ds, "cm_initial_easting"), _val(ds, "cm_initial_northing")
+        ce, cn = _val(ds, "cm_easting"), _val(ds, "cm_northing")
+        if all(map(math.isfinite, (ce0, cn0, ce, cn))):
+            s0 = (ce0 - e0) * ue + (cn0 - n0) * un
+            s1 = (ce - e0) * ue + (cn - n0) * un
+            ax.plot([s0, s1], [_val(ds, "cm_initial_elevation"), _val(ds, "cm_elevation")], "-o",
+                    color="tab:blue", ms=3, label=f"phi_CM = {_val(ds, 'phi_CM'):.1f} deg (projected)")
+    ax.ticklabel_format(useOffset=False, style="plain")
+    ax.set_xlabel("horizontal distance from the top of the source, towards the farthest point (m)")
+    ax.set_ylabel("elevation (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title(f"{name or _label(ds, 'profile')}\nsection from the top of the source through the farthest "
+                 f"point", fontsize=9)
+    ax.legend(fontsize=7, loc="best")
+    _save(plt, fig, path)
+
+
+FIGURES = {"deposit_map": deposit_map, "profile": profile, "front_velocity": front_velocity, "energy": energy,
+           "terrain_map": terrain_map, "terrain_profile": terrain_profile}
 
 
 def case_figures(ds, outdir, stem: str) -> list:
@@ -189,7 +303,8 @@ def case_figures(ds, outdir, stem: str) -> list:
     written = []
     for fig, fn in FIGURES.items():
         needs = {"deposit_map": "thickness", "profile": "profile_top", "front_velocity": "front_x",
-                 "energy": "energy_total"}[fig]
+                 "energy": "energy_total", "terrain_map": "terrain_thickness",
+                 "terrain_profile": "terrain_thickness"}[fig]
         if needs not in ds:
             continue
         p = outdir / f"{stem}_{fig}.png"

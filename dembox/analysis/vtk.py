@@ -13,7 +13,9 @@ Files: <dir>/<stem>_<k>.vtp (k = snapshot number, 5 digits; cell data `body`
 `speed` (m/s, of its centre of mass), `contact_force` (N, magnitude of the summed
 contact force) and `coordination` (bodies and supports touched)),
 <dir>/<stem>_supports_<s>.vtp (the supports present during stage s) and
-<dir>/<stem>.pvd listing them with their times (part 0: bodies, part 1: supports).
+<dir>/<stem>_terrain_<name>.vtp (each terrain surface stored in the run file: its triangles,
+cell data `material`) and <dir>/<stem>.pvd listing them with their times (part 0: bodies,
+part 1: supports, parts 2, 3, ...: the terrains).
 Arrays are base64 "binary" with a UInt64 size header, world coordinates, metres.
 """
 from __future__ import annotations
@@ -209,19 +211,35 @@ def posed_mesh(mesh_list, positions, quats) -> tuple[np.ndarray, np.ndarray, np.
     return np.vstack(pts), np.concatenate(conn), np.cumsum(sizes), np.concatenate(owner)
 
 
+def terrain_polydata(terrain) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
+    """(points, connectivity, offsets, cell data) of a TerrainSurface: its triangles as
+    they are (world coordinates, m; the sweeping radius not drawn), cell data `material` (the
+    index into the terrain's materials, /terrain/<name>/materials in the run file)."""
+    tri = np.asarray(terrain.triangles, np.int64)
+    nt = tri.shape[0]
+    return (np.asarray(terrain.vertices, float), tri.reshape(-1), 3 * np.arange(1, nt + 1, dtype=np.int64),
+            {"material": np.asarray(terrain.material, np.int32)})
+
+
 def export_vtk(run, outdir, stem: str, rows, stage_of_row, support_sets, progress=None,
-               detail: str = "coarse") -> list:
+               detail: str = "coarse", terrain_until=None) -> list:
     """Write the .vtp files of the snapshots `rows` and the .pvd series; returns the paths.
 
     stage_of_row: stage index of each of those rows; support_sets: {stage: indices of the
-    supports present during it}."""
+    supports present during it}; terrain_until: {terrain name: index of the stage that
+    removes it (the number of stages if none)} of the terrains stored in the run file
+    (default: all of them, present throughout), each written once as
+    <stem>_terrain_<name>.vtp and listed in the .pvd as part 2, 3, ... at every snapshot
+    before its removal."""
     from .geometry import free_bodies, supports
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
     geo = free_bodies(run)
     body_meshes = meshes(geo, detail)
     sgeo, spos, squat = supports(run)
-    sup_meshes = meshes(sgeo, detail)
+    # only the supports drawn (a terrain support is drawn from its triangles, not as a body)
+    needed = sorted({int(i) for idx in support_sets.values() for i in idx})
+    sup_meshes = dict(zip(needed, meshes(sgeo.subset(needed), detail))) if needed else {}
     written = []
     sup_files = {}
     for stage, idx in sorted(support_sets.items()):
@@ -231,6 +249,18 @@ def export_vtk(run, outdir, stem: str, rows, stage_of_row, support_sets, progres
         write_polydata(path, p, conn, off, {"support": np.asarray(idx, np.int32)[own] if len(idx) else own})
         sup_files[stage] = path.name
         written.append(path)
+    terrain_files = []
+    tnames = list(getattr(run, "terrain_names", []) or [])
+    if terrain_until is None:
+        terrain_until = {n: np.iinfo(np.int64).max for n in tnames}
+    if tnames:
+        surfaces = run.terrains()
+        for name in tnames:
+            p, conn, off, data = terrain_polydata(surfaces[name])
+            path = outdir / f"{stem}_terrain_{_safe(name)}.vtp"
+            write_polydata(path, p, conn, off, data)
+            written.append(path)
+            terrain_files.append((path.name, int(terrain_until.get(name, np.iinfo(np.int64).max))))
     times = run.series("snapshots", names=["time"])["time"]
     entries = []
     for j, row in enumerate(rows):
@@ -247,20 +277,28 @@ def export_vtk(run, outdir, stem: str, rows, stage_of_row, support_sets, progres
         path = outdir / f"{stem}_{row:05d}.vtp"
         write_polydata(path, p, conn, off, data)
         written.append(path)
-        entries.append((float(times[row]), path.name, sup_files.get(int(stage_of_row[j]))))
+        entries.append((float(times[row]), path.name, sup_files.get(int(stage_of_row[j])),
+                        [(k, f) for k, (f, until) in enumerate(terrain_files) if int(stage_of_row[j]) < until]))
         if progress is not None:
             progress(j + 1, len(rows))
     lines = ['<?xml version="1.0"?>\n', '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">\n',
              "  <Collection>\n"]
-    for t, body_file, sup_file in entries:
+    for t, body_file, sup_file, terrain_parts in entries:
         lines.append(f'    <DataSet timestep="{t!r}" group="" part="0" file="{body_file}"/>\n')
         if sup_file:
             lines.append(f'    <DataSet timestep="{t!r}" group="" part="1" file="{sup_file}"/>\n')
+        for k, tfile in terrain_parts:
+            lines.append(f'    <DataSet timestep="{t!r}" group="" part="{2 + k}" file="{tfile}"/>\n')
     lines += ["  </Collection>\n", "</VTKFile>\n"]
     pvd = outdir / f"{stem}.pvd"
     pvd.write_text("".join(lines))
     written.append(pvd)
     return written
+
+
+def _safe(name: str) -> str:
+    """A support name as a file name part (letters, digits, '.', '-', '_'; others as '_')."""
+    return "".join(ch if ch.isalnum() or ch in "._-" else "_" for ch in name)
 
 
 def read_pvd(path) -> list:
