@@ -153,19 +153,12 @@ def deposit_metrics(geo, pos, quat, vel, angvel, settings, surface, release_pos=
     grid = grid_around(lo[:, [0, 2]].min(axis=0), hi[:, [0, 2]].max(axis=0), settings.cell, settings.subsamples)
     sgeo, spos, squat = surface
     SV, SN = posed(sgeo, spos, squat, frame) if sgeo.n else (np.zeros((0, 3)), np.zeros((0, 3)))
+    tground = None
     if terrain is not None:
-        # the terrain's triangles join the supporting surface, over the grid and upstream of it
-        # (the surface along the axis, from the release, for the longitudinal figure)
-        from .terrain import surface_with_terrain
-        up = [grid.x0]
-        if settings.release_point is not None:
-            up.append(float(settings.release_point[0]))
-        if release_pos is not None:
-            up.append(float(frame.to_frame(np.asarray(release_pos, float)[idx])[:, 0].min()))
-        bounds = (min(up) - 2 * grid.cell, min(grid.z0, -grid.cell), grid.x0 + grid.nx * grid.cell,
-                  max(grid.z0 + grid.nz * grid.cell, grid.cell))
-        sgeo, SV, SN = surface_with_terrain(terrain, frame, sgeo, SV, SN, bounds)
-    f = fields(grid, sub, V, N, sgeo, SV, SN)
+        # the terrains' ground, over the grid and upstream of it (dembox.analysis.terrain)
+        from .terrain import TerrainGround, terrain_bounds
+        tground = TerrainGround(terrain.terrains, frame, terrain_bounds(grid, settings, frame, release_pos, idx))
+    f = fields(grid, sub, V, N, sgeo, SV, SN, ground=tground)
     c = classify(grid, f["areal_density"], settings.edge_density, settings.join_distance,
                  settings.min_cluster_fraction, settings.density_window)
     P = frame.to_frame(pos[idx])
@@ -198,7 +191,7 @@ def deposit_metrics(geo, pos, quat, vel, angvel, settings, surface, release_pos=
     # thickness, plan area and bulk volume of the deposit's bodies alone (their own columns)
     dsub = sub.subset(dep)
     dV, dN = posed(dsub, pos[idx[dep]], quat[idx[dep]], frame)
-    fd = fields(grid, dsub, dV, dN, sgeo, SV, SN)
+    fd = fields(grid, dsub, dV, dN, sgeo, SV, SN, ground=tground)
     out["deposit_fields"] = fd
     m["H"] = float(fd["thickness_max"].max())
     m["area"] = float(fd["covered"].sum() * grid.area)
@@ -217,6 +210,10 @@ def deposit_metrics(geo, pos, quat, vel, angvel, settings, surface, release_pos=
         _, top = column_at(sgeo, SV, SN, m["R"], z_front)
         if np.isfinite(top):
             y_front = top
+    if tground is not None:
+        g = float(tground.at(m["R"], z_front)[0])
+        if math.isfinite(g) and not (math.isfinite(y_front) and y_front >= g):
+            y_front = g
     if not math.isfinite(y_front):
         y_front = float(lo[front_b, 1])
     m["y_front"] = y_front
@@ -227,15 +224,15 @@ def deposit_metrics(geo, pos, quat, vel, angvel, settings, surface, release_pos=
         m["phi_CM"] = angle_below_horizontal(cm0[0], cm0[1], m["X_CM"], m["Y_CM"])
     if settings.release_point is not None:
         m["phi_app"] = angle_below_horizontal(m["x_release"], m["y_release"], m["R"], y_front)
-    out["surface_long"] = _surface_long(grid, sgeo, SV, SN, (m["x_release"], m["x_cm_initial"]))
+    out["surface_long"] = _surface_long(grid, sgeo, SV, SN, (m["x_release"], m["x_cm_initial"]), tground)
     if terrain is not None:
         from .terrain import terrain_deposit
         out["terrain"] = terrain_deposit(terrain, settings, geo, pos, quat, idx, dep, sub, V, dsub, dV,
-                                         (sgeo, SV, SN), surface, release_pos, release_quat, m)
+                                         (sgeo, SV, SN), tground, surface, release_pos, release_quat, m)
     return out
 
 
-def _surface_long(grid, sgeo, SV, SN, upstream) -> dict:
+def _surface_long(grid, sgeo, SV, SN, upstream, ground=None) -> dict:
     """The supporting surface along the axis z = 0, from upstream of the release (the
     release point, the initial centre of mass) to the grid's downstream end, one value per
     cell length (for the longitudinal figure)."""
@@ -250,4 +247,6 @@ def _surface_long(grid, sgeo, SV, SN, upstream) -> dict:
         top = rasterize(sgeo, SV, SN, x0, -cell / 2, cell, n, 1)["top"][:, 0]
     else:
         top = np.full(n, -np.inf)
+    if ground is not None:           # a terrain's (dembox.analysis.terrain.TerrainGround)
+        top = np.maximum(top, ground.grid(x0, -cell / 2, cell, cell, n, 1)[:, 0])
     return {"x": x0 + (np.arange(n) + 0.5) * cell, "y": np.where(np.isfinite(top), top, np.nan)}

@@ -104,8 +104,11 @@ def _cells(grid: Grid, a: np.ndarray, how: str) -> np.ndarray:
 
 
 def fields(grid: Grid, bodies, vertices, normals, surface=None, surface_vertices=None,
-           surface_normals=None) -> dict:
+           surface_normals=None, ground=None) -> dict:
     """Sample and cell fields of the posed bodies on `grid` (see the module docstring).
+
+    ground: the ground of terrain surfaces (dembox.analysis.terrain.TerrainGround), part of
+    the supporting surface with the supports `surface`: the higher of the two counts.
 
     Returns cell arrays (nx, nz): ``areal_density`` (kg/m2), ``thickness`` (m, mean),
     ``thickness_max`` (m, largest sample), ``top`` (m, NaN where no material),
@@ -118,6 +121,8 @@ def fields(grid: Grid, bodies, vertices, normals, surface=None, surface_vertices
         s = rasterize(surface, surface_vertices, surface_normals, grid.x0, grid.z0, h, nsx, nsz)["top"]
     else:
         s = np.full((nsx, nsz), -np.inf)
+    if ground is not None:
+        s = np.maximum(s, ground.grid(grid.x0, grid.z0, h, h, nsx, nsz))
     top = b["top"]
     has = np.isfinite(top)
     base = np.where(np.isfinite(s), s, b["bottom"])

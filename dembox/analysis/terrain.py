@@ -4,16 +4,17 @@ georeference, and the deposit metrics measured along the flow (docs/analysis.md,
 The terrain surfaces come from the run file (``RunFile.terrains()``, docs/store.md,
 "Terrain"): never from the terrain files themselves.
 
-**The ground.** Each triangle of a terrain is, for the analysis, a fixed spheropolyhedron:
-its core the triangle (3 vertices, 3 edges, 1 face wound towards the side the blocks touch),
-swept by the terrain's radius r.  The ground at a point (x, z) is the top of the union of
-those swept triangles along the vertical line through it, computed in closed form by the
-column kernel of dembox.analysis.geometry (no tessellation).  With r = 0 it is exactly the
-barycentric interpolation of the elevations of the triangle under the point; with r > 0 it
-is the surface the blocks rest on: the triangle's plane raised by r / n_y (n its unit
-normal) inside the triangle, rounded (balls, cylinders) over its vertices and edges.  Only
-triangles whose normal points up (n_y > 0 in the frame) can be ground; where several lie
-over a point (an overhang), the highest counts.
+**The ground.**  Only triangles whose normal points up (n_y > 0 in the frame) can be
+ground; where several lie over a point (an overhang), the highest counts.  For a terrain of
+radius 0 the ground at a point (x, z) is the barycentric interpolation of the elevations of
+the corners of the triangle under it (``barycentric_grid``: exact to rounding, on the
+triangles' edges and vertices too, where barycentric coordinates down to -1e-12 count as
+inside).  A terrain of radius r > 0 is, like every support, swept by r: each triangle is then
+a fixed spheropolyhedron (its core the triangle: 3 vertices, 3 edges, 1 face wound towards
+the side the blocks touch) and the ground is the top of the union of the swept triangles
+along the vertical line, in closed form by the column kernel of
+dembox.analysis.geometry: the triangle's plane raised by r / n_y inside the triangle, rounded
+(balls, cylinders) over its vertices and edges; the surface the blocks rest on.
 
 **The map.** On a map grid (the raster's own grid when a ``grid`` terrain is in the
 supporting surface; otherwise a regular grid of ``[analysis] cell`` aligned on multiples of
@@ -195,28 +196,6 @@ def empty_geometry() -> BodyGeometry:
                         face_vertex=np.zeros(0, np.int64), normals=np.zeros((0, 3)), closed=np.zeros(0, bool))
 
 
-def concat_geometry(a: BodyGeometry, b: BodyGeometry) -> BodyGeometry:
-    """The bodies of a, then those of b (vertex, edge and face indices stay local to a body;
-    face_offsets are global and shifted)."""
-    if b.n == 0:
-        return a
-    if a.n == 0:
-        return b
-
-    def starts(x, y):
-        return np.concatenate([x[:-1], y + x[-1]]).astype(np.int64)
-
-    return BodyGeometry(
-        names=list(a.names) + list(b.names), shape=list(a.shape) + list(b.shape),
-        radius=np.concatenate([a.radius, b.radius]), density=np.concatenate([a.density, b.density]),
-        mass=np.concatenate([a.mass, b.mass]),
-        vert_start=starts(a.vert_start, b.vert_start), vertices=np.concatenate([a.vertices, b.vertices]),
-        edge_start=starts(a.edge_start, b.edge_start), edges=np.concatenate([a.edges, b.edges]),
-        face_start=starts(a.face_start, b.face_start), face_offsets=starts(a.face_offsets, b.face_offsets),
-        face_vertex=np.concatenate([a.face_vertex, b.face_vertex]),
-        normals=np.concatenate([a.normals, b.normals]), closed=np.concatenate([a.closed, b.closed]))
-
-
 def _ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
     """The concatenated ranges [starts[i], starts[i] + counts[i])."""
     counts = np.asarray(counts, np.int64)
@@ -253,16 +232,123 @@ def subset_geometry(geo: BodyGeometry, idx, V=None, N=None):
             None if N is None else np.ascontiguousarray(N[fsel]))
 
 
-def ground_at(tgeo: BodyGeometry, TV: np.ndarray, TN: np.ndarray, x, z) -> np.ndarray:
-    """The ground (top of the swept triangles) at frame points (x, z) (arrays), NaN where
-    no triangle lies under a point.  One vertical line per point."""
-    x = np.atleast_1d(np.asarray(x, float))
-    z = np.atleast_1d(np.asarray(z, float))
-    out = np.full(x.shape, np.nan)
-    for j in range(x.size):
-        top = rasterize(tgeo, TV, TN, x.flat[j] - 0.5, z.flat[j] - 0.5, 1.0, 1, 1)["top"][0, 0]
-        out.flat[j] = top if np.isfinite(top) else np.nan
-    return out
+#: (triangle, sample) pairs tested at once by the barycentric look-up
+PAIR_CHUNK = 2_000_000
+#: barycentric coordinates down to -BARY_TOL count as inside (points on an edge or a vertex)
+BARY_TOL = 1e-12
+
+
+def up_triangles(terrains, frame, bounds=None, radius_zero=None):
+    """(a, b, c) (nt, 3) each: the corners of the up-facing triangles of `terrains` posed in
+    `frame` (only those whose plan bounds, grown by the terrain's radius, meet bounds =
+    (xmin, zmin, xmax, zmax)); radius_zero True / False keeps only the terrains of radius 0 /
+    above 0 (None: all)."""
+    out = []
+    for t in terrains:
+        r = float(t.radius)
+        if radius_zero is not None and (r == 0.0) != radius_zero:
+            continue
+        v = frame.to_frame(np.asarray(t.vertices, float))
+        tri = np.asarray(t.triangles, np.int64)
+        a, b, c = v[tri[:, 0]], v[tri[:, 1]], v[tri[:, 2]]
+        n = np.cross(b - a, c - a)
+        ln = np.linalg.norm(n, axis=1)
+        keep = (ln > 0) & (n[:, 1] > 1e-12 * np.where(ln > 0, ln, 1.0))
+        if bounds is not None:
+            lo = np.minimum(np.minimum(a, b), c)
+            hi = np.maximum(np.maximum(a, b), c)
+            keep &= ((hi[:, 0] + r >= bounds[0]) & (lo[:, 0] - r <= bounds[2])
+                     & (hi[:, 2] + r >= bounds[1]) & (lo[:, 2] - r <= bounds[3]))
+        out.append((a[keep], b[keep], c[keep]))
+    if not out:
+        z = np.zeros((0, 3))
+        return z, z, z
+    return tuple(np.concatenate([o[j] for o in out]) for j in range(3))
+
+
+def barycentric_grid(a, b, c, x0, z0, hx, hz, nx, nz) -> np.ndarray:
+    """(nx, nz): the highest of the triangles (a, b, c) under each sample point
+    (x0 + (i + 1/2) hx, z0 + (k + 1/2) hz), by the barycentric interpolation of their corners'
+    elevations (y); -inf where no triangle lies under a point.  Vectorized: every triangle is
+    tested against the samples of its plan bounds, PAIR_CHUNK pairs at a time."""
+    out = np.full(nx * nz, -np.inf)
+    if a.shape[0] == 0 or nx == 0 or nz == 0:
+        return out.reshape(nx, nz)
+    xmin = np.minimum(np.minimum(a[:, 0], b[:, 0]), c[:, 0])
+    xmax = np.maximum(np.maximum(a[:, 0], b[:, 0]), c[:, 0])
+    zmin = np.minimum(np.minimum(a[:, 2], b[:, 2]), c[:, 2])
+    zmax = np.maximum(np.maximum(a[:, 2], b[:, 2]), c[:, 2])
+    eps = 1e-9
+    i0 = np.maximum(np.ceil((xmin - x0) / hx - 0.5 - eps), 0).astype(np.int64)
+    i1 = np.minimum(np.floor((xmax - x0) / hx - 0.5 + eps), nx - 1).astype(np.int64)
+    k0 = np.maximum(np.ceil((zmin - z0) / hz - 0.5 - eps), 0).astype(np.int64)
+    k1 = np.minimum(np.floor((zmax - z0) / hz - 0.5 + eps), nz - 1).astype(np.int64)
+    ni = np.maximum(i1 - i0 + 1, 0)
+    nk = np.maximum(k1 - k0 + 1, 0)
+    cnt = ni * nk
+    live = np.flatnonzero(cnt > 0)
+    if live.size == 0:
+        return out.reshape(nx, nz)
+    csum = np.cumsum(cnt[live])
+    start = 0
+    while start < live.size:
+        # the triangles live[start:stop] hold at most PAIR_CHUNK pairs (at least one triangle)
+        base = csum[start - 1] if start else 0
+        stop = max(start + 1, int(np.searchsorted(csum, base + PAIR_CHUNK, side="right")))
+        tids = live[start:stop]
+        counts = cnt[tids]
+        t = np.repeat(tids, counts)
+        j = np.arange(int(counts.sum()), dtype=np.int64) - np.repeat(np.cumsum(counts) - counts, counts)
+        i = i0[t] + j // nk[t]
+        k = k0[t] + j % nk[t]
+        px = x0 + (i + 0.5) * hx
+        pz = z0 + (k + 0.5) * hz
+        ax, az = a[t, 0], a[t, 2]
+        ux, uz = b[t, 0] - ax, b[t, 2] - az
+        vx, vz = c[t, 0] - ax, c[t, 2] - az
+        wx, wz = px - ax, pz - az
+        det = ux * vz - vx * uz
+        l1 = (wx * vz - vx * wz) / det
+        l2 = (ux * wz - wx * uz) / det
+        l0 = 1.0 - l1 - l2
+        inside = (l0 >= -BARY_TOL) & (l1 >= -BARY_TOL) & (l2 >= -BARY_TOL)
+        y = l0 * a[t, 1] + l1 * b[t, 1] + l2 * c[t, 1]
+        np.maximum.at(out, (i * nz + k)[inside], y[inside])
+        start = stop
+    return out.reshape(nx, nz)
+
+
+class TerrainGround:
+    """The ground of terrain surfaces in a frame (see the module docstring): terrains of radius
+    0 by the barycentric interpolation of the triangle under a point (exact to rounding, on
+    edges and vertices too), swept ones by the column kernel (triangles swept by r)."""
+
+    def __init__(self, terrains, frame, bounds=None):
+        self.flat = up_triangles(terrains, frame, bounds, radius_zero=True)
+        swept = [t for t in terrains if float(t.radius) > 0.0]
+        self.swept = triangle_bodies(swept, frame, bounds) if swept else None
+
+    @property
+    def n_triangles(self) -> int:
+        return int(self.flat[0].shape[0]) + (self.swept[0].n if self.swept is not None else 0)
+
+    def grid(self, x0, z0, hx, hz, nx, nz) -> np.ndarray:
+        """(nx, nz) ground at the samples (x0 + (i + 1/2) hx, z0 + (k + 1/2) hz); -inf where none."""
+        out = barycentric_grid(*self.flat, x0, z0, hx, hz, nx, nz)
+        if self.swept is not None and self.swept[0].n:
+            top, _ = sample_tops(*self.swept, x0, z0, hx, hz, nx, nz)
+            out = np.maximum(out, top.T)
+        return out
+
+    def at(self, x, z) -> np.ndarray:
+        """The ground at points (x, z) (arrays); NaN where none."""
+        x = np.atleast_1d(np.asarray(x, float))
+        z = np.atleast_1d(np.asarray(z, float))
+        out = np.empty(x.shape)
+        for j in range(x.size):
+            g = self.grid(x.flat[j] - 0.5, z.flat[j] - 0.5, 1.0, 1.0, 1, 1)[0, 0]
+            out.flat[j] = g if np.isfinite(g) else np.nan
+        return out
 
 
 # ----------------------------------------------------------------------------- the map grid
@@ -396,11 +482,11 @@ def map_window(grid: MapGrid, lo, hi) -> tuple[int, int, int, int]:
 
 
 def thickness_map(grid: MapGrid, bodies: BodyGeometry, pos, quat, surface: BodyGeometry, SV, SN, sub: int,
-                  window, keep_samples: bool = False) -> TerrainMap:
+                  window, ground_model: "TerrainGround | None" = None, keep_samples: bool = False) -> TerrainMap:
     """The thickness map of the posed `bodies` (world positions, quaternions) above the
-    supporting surface (a BodyGeometry posed in the world frame: the terrain triangles and the
-    other supports) on the cells window = (r0, r1, c0, c1) of `grid`; see the module
-    docstring."""
+    supporting surface (the other supports: a BodyGeometry posed in the world frame; and the
+    terrains' ground, a TerrainGround in the world frame) on the cells window = (r0, r1, c0, c1)
+    of `grid`; see the module docstring."""
     import time as _time
     t0 = _time.perf_counter()
     world = world_frame()
@@ -411,6 +497,8 @@ def thickness_map(grid: MapGrid, bodies: BodyGeometry, pos, quat, surface: BodyG
     V, N = posed(bodies, pos, quat, world) if bodies.n else (np.zeros((0, 3)), np.zeros((0, 3)))
     top, bot = sample_tops(bodies, V, N, x0, z0, hx, hz, nc * sub, nr * sub)
     ground, _ = sample_tops(surface, SV, SN, x0, z0, hx, hz, nc * sub, nr * sub)
+    if ground_model is not None:
+        ground = np.maximum(ground, ground_model.grid(x0, z0, hx, hz, nc * sub, nr * sub).T)
     has = np.isfinite(top)
     has_ground = np.isfinite(ground)
     base = np.where(has_ground, ground, bot)
@@ -567,14 +655,17 @@ class TerrainContext:
         return None
 
 
-def surface_with_terrain(ctx: TerrainContext, frame, sgeo, SV, SN, bounds):
-    """The supporting surface (sgeo posed: SV, SN) with the terrain triangles meeting bounds
-    (frame xmin, zmin, xmax, zmax) added: (geometry, vertices, normals)."""
-    tgeo, TV, TN = triangle_bodies(ctx.terrains, frame, bounds)
-    if tgeo.n == 0:
-        return sgeo, SV, SN
-    return (concat_geometry(sgeo, tgeo), np.concatenate([np.asarray(SV, float).reshape(-1, 3), TV]),
-            np.concatenate([np.asarray(SN, float).reshape(-1, 3), TN]))
+def terrain_bounds(grid, settings, frame, release_pos, idx) -> tuple:
+    """The plan bounds (frame xmin, zmin, xmax, zmax) the deposit analysis needs the ground
+    over: its grid, and upstream to the release (the surface along the axis z = 0 from the
+    release point and the initial centre of mass, for the longitudinal figure)."""
+    up = [grid.x0]
+    if settings.release_point is not None:
+        up.append(float(settings.release_point[0]))
+    if release_pos is not None:
+        up.append(float(frame.to_frame(np.asarray(release_pos, float)[idx])[:, 0].min()))
+    return (min(up) - 2 * grid.cell, min(grid.z0, -grid.cell), grid.x0 + grid.nx * grid.cell,
+            max(grid.z0 + grid.nz * grid.cell, grid.cell))
 
 
 def _owners(geo: BodyGeometry) -> np.ndarray:
@@ -586,15 +677,16 @@ def _to_world(frame, p) -> np.ndarray:
 
 
 def terrain_deposit(ctx: TerrainContext, settings, geo, pos, quat, idx, dep, sub, V, dsub, dV, frame_surface,
-                    surface, release_pos, release_quat, m: dict) -> dict:
+                    frame_ground: TerrainGround, surface, release_pos, release_quat, m: dict) -> dict:
     """The terrain part of deposit_metrics: replaces the metrics of TERRAIN_LONG_NAMES in m by
     their terrain definitions and returns {"metrics": the TERRAIN_METRICS, "map": TerrainMap,
     "flow_direction_world", "flow_direction_from", "names", "elevation" (of the raster whose
     grid the map is on, or None), "grid_source"}.
 
     idx: the bodies left in (sub: their geometry, V: posed in the frame); dep: the deposit's
-    among them (dsub, dV); frame_surface: the supporting surface with the terrain, posed in
-    the frame; surface: (geometry, positions, orientations) of the other supports."""
+    among them (dsub, dV); frame_surface: the other supports of the supporting surface, posed
+    in the frame, and frame_ground the terrains' ground in the frame; surface: (geometry,
+    positions, orientations) of the other supports."""
     from .geometry import column_at
     from .maps import MAX_CELLS
     frame = settings.frame
@@ -622,7 +714,9 @@ def terrain_deposit(ctx: TerrainContext, settings, geo, pos, quat, idx, dep, sub
     sgeo, SV, SN = frame_surface
 
     def ground(x, z):
-        _, top = column_at(sgeo, SV, SN, float(x), float(z))
+        _, top = column_at(sgeo, SV, SN, float(x), float(z)) if sgeo.n else (0.0, -np.inf)
+        g = frame_ground.at(x, z)[0]
+        top = max(top, g) if np.isfinite(g) else top
         return top if np.isfinite(top) else math.nan
 
     od = _owners(dsub)
@@ -662,9 +756,8 @@ def terrain_deposit(ctx: TerrainContext, settings, geo, pos, quat, idx, dep, sub
     wb = (grid.x0 + c0 * grid.dx, grid.z0 + r0 * grid.dz, grid.x0 + c1 * grid.dx, grid.z0 + r1 * grid.dz)
     sg, sp, sq = surface
     SVw, SNw = posed(sg, sp, sq, world) if sg.n else (np.zeros((0, 3)), np.zeros((0, 3)))
-    wgeo, WV, WN = surface_with_terrain(ctx, world, sg, SVw, SNw, wb)
-    tmap = thickness_map(grid, dsub, pos[bodies_dep], np.asarray(quat, float)[bodies_dep], wgeo, WV, WN,
-                         settings.subsamples, window)
+    tmap = thickness_map(grid, dsub, pos[bodies_dep], np.asarray(quat, float)[bodies_dep], sg, SVw, SNw,
+                         settings.subsamples, window, ground_model=TerrainGround(ctx.terrains, world, wb))
     tm["map_H"], tm["map_area"], tm["map_bulk_volume"] = tmap.H, tmap.area, tmap.bulk_volume
     gref = grid.georef
     # the points of the figures in map coordinates; the far point at the ground under it
