@@ -244,77 +244,100 @@ def up_triangles(terrains, frame, bounds=None, radius_zero=None):
     (xmin, zmin, xmax, zmax)); radius_zero True / False keeps only the terrains of radius 0 /
     above 0 (None: all)."""
     out = []
+    identity = bool(np.all(frame.axes == np.eye(3)) and np.all(frame.origin == 0.0))
     for t in terrains:
         r = float(t.radius)
         if radius_zero is not None and (r == 0.0) != radius_zero:
             continue
-        v = frame.to_frame(np.asarray(t.vertices, float))
-        tri = np.asarray(t.triangles, np.int64)
-        a, b, c = v[tri[:, 0]], v[tri[:, 1]], v[tri[:, 2]]
-        n = np.cross(b - a, c - a)
-        ln = np.linalg.norm(n, axis=1)
-        keep = (ln > 0) & (n[:, 1] > 1e-12 * np.where(ln > 0, ln, 1.0))
-        if bounds is not None:
-            lo = np.minimum(np.minimum(a, b), c)
-            hi = np.maximum(np.maximum(a, b), c)
-            keep &= ((hi[:, 0] + r >= bounds[0]) & (lo[:, 0] - r <= bounds[2])
-                     & (hi[:, 2] + r >= bounds[1]) & (lo[:, 2] - r <= bounds[3]))
+        v = np.asarray(t.vertices, float)
+        v = v if identity else frame.to_frame(v)
+        tri = np.asarray(t.triangles, np.int64).T.copy()            # (3, nt): corners a, b, c
+        cols = [np.ascontiguousarray(v[:, j]) for j in range(3)]
+        if bounds is not None:          # plan bounds first, on the x and z alone
+            xa, xb, xc = (cols[0][tri[k]] for k in range(3))
+            za, zb, zc = (cols[2][tri[k]] for k in range(3))
+            sel = ((np.maximum(np.maximum(xa, xb), xc) + r >= bounds[0])
+                   & (np.minimum(np.minimum(xa, xb), xc) - r <= bounds[2])
+                   & (np.maximum(np.maximum(za, zb), zc) + r >= bounds[1])
+                   & (np.minimum(np.minimum(za, zb), zc) - r <= bounds[3]))
+            tri = tri[:, sel]
+        (pax, pay, paz), (pbx, pby, pbz), (pcx, pcy, pcz) = ([cols[j][tri[k]] for j in range(3)] for k in range(3))
+        a = np.stack([pax, pay, paz], axis=1)
+        b = np.stack([pbx, pby, pbz], axis=1)
+        c = np.stack([pcx, pcy, pcz], axis=1)
+        ux, uy, uz = pbx - pax, pby - pay, pbz - paz
+        vx, vy, vz = pcx - pax, pcy - pay, pcz - paz
+        nx_, ny_, nz_ = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+        ln = np.sqrt(nx_ * nx_ + ny_ * ny_ + nz_ * nz_)
+        keep = (ln > 0) & (ny_ > 1e-12 * ln)
         out.append((a[keep], b[keep], c[keep]))
     if not out:
         z = np.zeros((0, 3))
         return z, z, z
+    if len(out) == 1:
+        return out[0]
     return tuple(np.concatenate([o[j] for o in out]) for j in range(3))
 
 
 def barycentric_grid(a, b, c, x0, z0, hx, hz, nx, nz) -> np.ndarray:
     """(nx, nz): the highest of the triangles (a, b, c) under each sample point
     (x0 + (i + 1/2) hx, z0 + (k + 1/2) hz), by the barycentric interpolation of their corners'
-    elevations (y); -inf where no triangle lies under a point.  Vectorized: every triangle is
-    tested against the samples of its plan bounds, PAIR_CHUNK pairs at a time."""
+    elevations (y); -inf where no triangle lies under a point.
+
+    Vectorized: every triangle is tested against the block of samples within its plan bounds;
+    the triangles with blocks of the same shape are handled together (broadcasting, at most
+    PAIR_CHUNK pairs at a time), so a regular triangulation takes a few passes."""
     out = np.full(nx * nz, -np.inf)
     if a.shape[0] == 0 or nx == 0 or nz == 0:
         return out.reshape(nx, nz)
-    xmin = np.minimum(np.minimum(a[:, 0], b[:, 0]), c[:, 0])
-    xmax = np.maximum(np.maximum(a[:, 0], b[:, 0]), c[:, 0])
-    zmin = np.minimum(np.minimum(a[:, 2], b[:, 2]), c[:, 2])
-    zmax = np.maximum(np.maximum(a[:, 2], b[:, 2]), c[:, 2])
+    ax, ay, az = (np.ascontiguousarray(a[:, j]) for j in range(3))
+    ux, uy, uz = (np.ascontiguousarray(b[:, j] - a[:, j]) for j in range(3))
+    vx, vy, vz = (np.ascontiguousarray(c[:, j] - a[:, j]) for j in range(3))
+    xmin = ax + np.minimum(np.minimum(ux, vx), 0.0)
+    xmax = ax + np.maximum(np.maximum(ux, vx), 0.0)
+    zmin = az + np.minimum(np.minimum(uz, vz), 0.0)
+    zmax = az + np.maximum(np.maximum(uz, vz), 0.0)
     eps = 1e-9
     i0 = np.maximum(np.ceil((xmin - x0) / hx - 0.5 - eps), 0).astype(np.int64)
     i1 = np.minimum(np.floor((xmax - x0) / hx - 0.5 + eps), nx - 1).astype(np.int64)
     k0 = np.maximum(np.ceil((zmin - z0) / hz - 0.5 - eps), 0).astype(np.int64)
     k1 = np.minimum(np.floor((zmax - z0) / hz - 0.5 + eps), nz - 1).astype(np.int64)
-    ni = np.maximum(i1 - i0 + 1, 0)
-    nk = np.maximum(k1 - k0 + 1, 0)
-    cnt = ni * nk
-    live = np.flatnonzero(cnt > 0)
+    ni = i1 - i0 + 1
+    nk = k1 - k0 + 1
+    live = np.flatnonzero((ni > 0) & (nk > 0))
     if live.size == 0:
         return out.reshape(nx, nz)
-    csum = np.cumsum(cnt[live])
-    start = 0
-    while start < live.size:
-        # the triangles live[start:stop] hold at most PAIR_CHUNK pairs (at least one triangle)
-        base = csum[start - 1] if start else 0
-        stop = max(start + 1, int(np.searchsorted(csum, base + PAIR_CHUNK, side="right")))
-        tids = live[start:stop]
-        counts = cnt[tids]
-        t = np.repeat(tids, counts)
-        j = np.arange(int(counts.sum()), dtype=np.int64) - np.repeat(np.cumsum(counts) - counts, counts)
-        i = i0[t] + j // nk[t]
-        k = k0[t] + j % nk[t]
-        px = x0 + (i + 0.5) * hx
-        pz = z0 + (k + 0.5) * hz
-        ax, az = a[t, 0], a[t, 2]
-        ux, uz = b[t, 0] - ax, b[t, 2] - az
-        vx, vz = c[t, 0] - ax, c[t, 2] - az
-        wx, wz = px - ax, pz - az
-        det = ux * vz - vx * uz
+    # barycentric coordinates and elevation are affine over a triangle's block of samples:
+    # their values at its first sample and their steps along i and k, per triangle
+    det = ux * vz - vx * uz
+    wx = (x0 + (i0 + 0.5) * hx) - ax
+    wz = (z0 + (k0 + 0.5) * hz) - az
+    with np.errstate(divide="ignore", invalid="ignore"):
         l1 = (wx * vz - vx * wz) / det
         l2 = (ux * wz - wx * uz) / det
-        l0 = 1.0 - l1 - l2
-        inside = (l0 >= -BARY_TOL) & (l1 >= -BARY_TOL) & (l2 >= -BARY_TOL)
-        y = l0 * a[t, 1] + l1 * b[t, 1] + l2 * c[t, 1]
-        np.maximum.at(out, (i * nz + k)[inside], y[inside])
-        start = stop
+        l1i, l1k = hx * vz / det, -hz * vx / det
+        l2i, l2k = -hx * uz / det, hz * ux / det
+    y0 = ay + l1 * uy + l2 * vy
+    yi, yk = l1i * uy + l2i * vy, l1k * uy + l2k * vy
+    key = ni[live] * (int(nk[live].max()) + 1) + nk[live]
+    order = np.argsort(key, kind="stable")
+    keys, first = np.unique(key[order], return_index=True)
+    ends = list(first[1:]) + [order.size]
+    for g in range(keys.size):
+        tids_all = live[order[first[g]:ends[g]]]
+        gi, gk = int(ni[tids_all[0]]), int(nk[tids_all[0]])
+        step = max(1, PAIR_CHUNK // (gi * gk))
+        di = np.arange(gi, dtype=float)[None, :, None]
+        dk = np.arange(gk, dtype=float)[None, None, :]
+        for s0 in range(0, tids_all.size, step):
+            t = tids_all[s0:s0 + step]
+            col = (lambda v: v[t][:, None, None])
+            L1 = (col(l1) + di * col(l1i)) + dk * col(l1k)          # (m, gi, gk)
+            L2 = (col(l2) + di * col(l2i)) + dk * col(l2k)
+            inside = (L1 >= -BARY_TOL) & (L2 >= -BARY_TOL) & (L1 + L2 <= 1.0 + BARY_TOL)
+            y = (col(y0) + di * col(yi)) + dk * col(yk)
+            flat = (col(i0) * nz + col(k0) + np.arange(gi)[None, :, None] * nz) + np.arange(gk)[None, None, :]
+            np.maximum.at(out, flat[inside], y[inside])
     return out.reshape(nx, nz)
 
 
@@ -325,19 +348,48 @@ class TerrainGround:
 
     def __init__(self, terrains, frame, bounds=None):
         self.flat = up_triangles(terrains, frame, bounds, radius_zero=True)
+        a, b, c = self.flat
+        self._bb = (np.minimum(np.minimum(a[:, 0], b[:, 0]), c[:, 0]), np.maximum(np.maximum(a[:, 0], b[:, 0]), c[:, 0]),
+                    np.minimum(np.minimum(a[:, 2], b[:, 2]), c[:, 2]), np.maximum(np.maximum(a[:, 2], b[:, 2]), c[:, 2]))
         swept = [t for t in terrains if float(t.radius) > 0.0]
         self.swept = triangle_bodies(swept, frame, bounds) if swept else None
+        if self.swept is not None:
+            self._swept_bb = swept_bounds(self.swept[0], self.swept[1])
+        self._last = (None, None)           # the last grid asked for (the deposit's maps ask twice)
+
+    def _near(self, xlo, xhi, zlo, zhi):
+        """The flat triangles and the swept bodies whose plan bounds meet [xlo, xhi] x [zlo, zhi]."""
+        x0, x1, z0, z1 = self._bb
+        keep = (x1 >= xlo) & (x0 <= xhi) & (z1 >= zlo) & (z0 <= zhi)
+        flat = tuple(v[keep] for v in self.flat)
+        swept = None
+        if self.swept is not None:
+            lo, hi = self._swept_bb
+            sel = np.flatnonzero((hi[:, 0] >= xlo) & (lo[:, 0] <= xhi) & (hi[:, 2] >= zlo) & (lo[:, 2] <= zhi))
+            if sel.size:
+                swept = subset_geometry(self.swept[0], sel, self.swept[1], self.swept[2])
+        return flat, swept
 
     @property
     def n_triangles(self) -> int:
         return int(self.flat[0].shape[0]) + (self.swept[0].n if self.swept is not None else 0)
 
     def grid(self, x0, z0, hx, hz, nx, nz) -> np.ndarray:
-        """(nx, nz) ground at the samples (x0 + (i + 1/2) hx, z0 + (k + 1/2) hz); -inf where none."""
-        out = barycentric_grid(*self.flat, x0, z0, hx, hz, nx, nz)
-        if self.swept is not None and self.swept[0].n:
-            top, _ = sample_tops(*self.swept, x0, z0, hx, hz, nx, nz)
+        """(nx, nz) ground at the samples (x0 + (i + 1/2) hx, z0 + (k + 1/2) hz); -inf where none
+        (read-only: the array is kept for the next call on the same samples)."""
+        key = (float(x0), float(z0), float(hx), float(hz), int(nx), int(nz))
+        if self._last[0] == key:
+            return self._last[1]
+        pad = 1e-9 * max(1.0, abs(x0), abs(z0))
+        flat, swept = self._near(x0 + 0.5 * hx - pad, x0 + (nx - 0.5) * hx + pad,
+                                 z0 + 0.5 * hz - pad, z0 + (nz - 0.5) * hz + pad)
+        out = barycentric_grid(*flat, x0, z0, hx, hz, nx, nz)
+        if swept is not None:
+            top, _ = sample_tops(*swept, x0, z0, hx, hz, nx, nz)
             out = np.maximum(out, top.T)
+        out.flags.writeable = False
+        if nx * nz > 1:
+            self._last = (key, out)
         return out
 
     def at(self, x, z) -> np.ndarray:
