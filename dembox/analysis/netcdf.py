@@ -260,6 +260,15 @@ def metrics_table(ds: xr.Dataset) -> str:
             ("Y_CM", "Y_CM"), ("Z_CM", "Z_CM"), ("H_mean", "mean thickness"), ("area", "plan area"),
             ("bulk_volume", "bulk volume"), ("mass", "mass"), ("bulk_density", "bulk density"),
             ("solid_fraction", "solid fraction")]
+    if "flow_azimuth" in ds:
+        lines.insert(3, f"  terrain: {', '.join(a.get('terrain_names', '').split(chr(10)))}; flow direction "
+                        f"azimuth {g('flow_azimuth'):.1f} deg ({a.get('terrain_flow_direction_from', '')}); "
+                        f"lengths along / across it from the top of the source "
+                        f"({a.get('terrain_release_point_from', '')})")
+        more = [("x_rear", "rear (along the flow)"), ("x_front", "front (along the flow)"),
+                ("z_min", "edge -e (across)"), ("z_max", "edge +e (across)"), ("cm_travel", "CM horizontal travel"),
+                ("cm_drop", "CM drop"), ("source_drop", "drop to the far point")] + more[4:] + [
+                ("map_H", "map: max thickness"), ("map_bulk_volume", "map: bulk volume")]
     for name, label in more:
         units = ds[name].attrs["units"]
         lines.append(f"  {label:<24}{_fmt(g(name), units):>10}  {units}")
