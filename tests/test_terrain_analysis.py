@@ -287,7 +287,8 @@ def test_the_thickness_raster_reads_back_in_the_terrain_georeference(slope_run, 
         assert (gr.nrows, gr.ncols) == (g.nrows, g.ncols)
         for k in ("west", "north", "dx", "dy"):
             assert getattr(gr, k) == pytest.approx(getattr(g, k), abs=1e-9), k
-        np.testing.assert_array_equal(values[r0:r1, c0:c1], thick)
+        # the local writer is exact (float64, repr); allow a float32 GeoTIFF or 7 digits of ASCII
+        np.testing.assert_allclose(values[r0:r1, c0:c1], thick, rtol=1e-6, atol=1e-12)
         outside = np.ones(values.shape, bool)
         outside[r0:r1, c0:c1] = False
         assert np.all(values[outside] == 0.0)
@@ -408,7 +409,7 @@ def test_a_mesh_terrain_maps_on_a_regular_grid_in_world_coordinates(tmp_path):
     np.testing.assert_allclose(t["map"].thickness[inner], T_LEN, rtol=1e-12)
     values, gr = _read_raster_impl()(tmp_path / "m_thickness.asc")
     assert gr.west == pytest.approx(grid.x0) and gr.north == pytest.approx(-grid.z0)
-    np.testing.assert_array_equal(values, t["map"].thickness)
+    np.testing.assert_allclose(values, t["map"].thickness, rtol=1e-6, atol=1e-12)
     assert not (tmp_path / "m_thickness.tif").exists()
 
 
@@ -436,3 +437,34 @@ def test_the_stored_scenario_is_parsed_without_reading_terrain_files(monkeypatch
     monkeypatch.setattr(scen, "parse_scenario", fake)
     sc = parse_stored_scenario(scenario(brick_doc(1)).text, "<test>")
     assert seen == {"load_files": False} and sc.title == "test"
+
+
+def test_dembox_run_stores_the_models_terrains_and_resume_keeps_them(tmp_path):
+    """run_scenario stores getattr(model, "terrains", ()) at creation; a resumed run keeps them
+    bit for bit; a resume whose terrain file changed is refused before the file is touched."""
+    from conftest import BRICK_SUPPORT, add_pair, base_scenario, floor
+    from dembox.run import RunError, run_scenario
+    doc = base_scenario(duration=0.02)
+    doc["bodies"] = [{"shape": "brick", "material": "brick", "position": [0.0, 0.02, 0.0]}]
+    add_pair(doc, "brick", "forex", BRICK_SUPPORT)
+    floor(doc)
+    sc = scenario(doc)
+    _, t = slope_raster(Slope(5.0, 0.0), ORIGIN, 0.2, 0.2, 0.05, 8, 8)
+
+    def model_with(terrain):
+        model = build_model(sc, allow_unstable_dt=True)
+        model.terrains = (terrain,)
+        return model
+
+    out = tmp_path / "r.h5"
+    run_scenario(sc, out, quiet=True, stop_after_steps=50, model=model_with(t))
+    run_scenario(sc, out, quiet=True, resume=True, model=model_with(t))
+    with read_run(out) as run:
+        assert run.status == "complete"
+        back = run.terrains()["dem"]
+    assert back.vertices.tobytes() == t.vertices.tobytes() and back.triangles.tobytes() == t.triangles.tobytes()
+    before = out.read_bytes()
+    with pytest.raises(RunError, match="terrain changed"):
+        run_scenario(sc, out, quiet=True, resume=True,
+                     model=model_with(TerrainSurface(**{**t.__dict__, "sha256": "e" * 64})))
+    assert out.read_bytes() == before
