@@ -131,6 +131,8 @@ def analysis_table_sets(text: str, key: str) -> bool:
     """Whether the [analysis] table of a scenario's TOML text gives `key` explicitly (the
     typed AnalysisSpec holds defaults, which do not tell)."""
     import tomllib
+    if not isinstance(text, str) or key not in text:      # the usual case, without parsing again
+        return False
     try:
         doc = tomllib.loads(text)
     except (tomllib.TOMLDecodeError, TypeError):
