@@ -40,7 +40,7 @@ def main():
     from dembox.analysis.analyse import analyse_run
     from dembox.model import build_model
     from dembox.terrain import GridGeoref
-    from terrain_helpers import T_LEN, brick_doc, flat_quat, grid_terrain, to_wxyz, write_terrain_run
+    from terrain_analysis_helpers import T_LEN, brick_doc, flat_quat, grid_terrain, to_wxyz, write_terrain_run
 
     side_max = max(args.side)
     n = int(math.ceil(1.25 * side_max / args.cell))

@@ -17,7 +17,8 @@ from click.testing import CliRunner
 from conftest import scenario
 from dembox.analysis.analyse import analyse_run
 from dembox.analysis.netcdf import open_metrics, to_dataset
-from dembox.analysis.terrain import TerrainGround, _read_raster_impl, world_frame
+from dembox.analysis.terrain import TerrainGround, world_frame
+from dembox.terrain.raster_io import read_raster
 from dembox.analysis.vtk import read_pvd, read_polydata
 from dembox.cli import main
 from dembox.model import build_model
@@ -280,7 +281,7 @@ def test_the_thickness_raster_reads_back_in_the_terrain_georeference(slope_run, 
     e, n = g.cell_centres()
     np.testing.assert_allclose(ds["easting"].values, e[c0:c1], rtol=0, atol=1e-6)
     np.testing.assert_allclose(ds["northing"].values, n[r0:r1], rtol=0, atol=1e-6)
-    read = _read_raster_impl()
+    read = read_raster
     for suffix in ("tif", "asc"):
         path = tmp_path / f"slope_thickness.{suffix}"
         values, gr = read(path)
@@ -407,7 +408,7 @@ def test_a_mesh_terrain_maps_on_a_regular_grid_in_world_coordinates(tmp_path):
              & (np.abs(x - c[0, 0])[None, :] < A_LEN / 2 - R_BRICK - 0.002))
     assert inner.sum() >= 12
     np.testing.assert_allclose(t["map"].thickness[inner], T_LEN, rtol=1e-12)
-    values, gr = _read_raster_impl()(tmp_path / "m_thickness.asc")
+    values, gr = read_raster(tmp_path / "m_thickness.asc")
     assert gr.west == pytest.approx(grid.x0) and gr.north == pytest.approx(-grid.z0)
     np.testing.assert_allclose(values, t["map"].thickness, rtol=1e-6, atol=1e-12)
     assert not (tmp_path / "m_thickness.tif").exists()

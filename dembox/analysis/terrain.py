@@ -830,23 +830,6 @@ def terrain_deposit(ctx: TerrainContext, settings, geo, pos, quat, idx, dep, sub
 
 
 # ----------------------------------------------------------------------------- rasters
-def _write_raster_impl():
-    """dembox.terrain.raster_io.write_raster where it exists, else the local fallback."""
-    try:
-        from ..terrain.raster_io import write_raster  # type: ignore[attr-defined]
-        return write_raster
-    except (ImportError, AttributeError):
-        return write_raster_local
-
-
-def _read_raster_impl():
-    try:
-        from ..terrain.raster_io import read_raster  # type: ignore[attr-defined]
-        return read_raster
-    except (ImportError, AttributeError):
-        return read_raster_local
-
-
 def write_thickness_rasters(tmap: TerrainMap, base, formats=("tif", "asc"), elevation=None,
                             nodata: float = -9999.0) -> list:
     """Write the thickness map on its whole grid in the grid's georeference, one file per
@@ -854,7 +837,7 @@ def write_thickness_rasters(tmap: TerrainMap, base, formats=("tif", "asc"), elev
     temporary name in the same directory and moved into place.  Returns the paths."""
     import os
     from pathlib import Path
-    write = _write_raster_impl()
+    from ..terrain.raster_io import write_raster as write
     values = tmap.full_thickness(elevation)
     base = Path(base)
     written = []
@@ -869,95 +852,3 @@ def write_thickness_rasters(tmap: TerrainMap, base, formats=("tif", "asc"), elev
                 tmp.unlink()
         written.append(path)
     return written
-
-
-# GeoTIFF tags (GeoTIFF 1.1 / GDAL)
-_PIXEL_SCALE, _TIEPOINT, _GEOKEYS, _GEODOUBLES, _GEOASCII, _GDAL_NODATA = 33550, 33922, 34735, 34736, 34737, 42113
-
-
-def write_raster_local(path, values, georef, nodata: float = -9999.0) -> None:
-    """Write (nrows, ncols) values (NaN: no data) in georef's grid as ESRI ASCII (.asc) or
-    GeoTIFF (.tif/.tiff), by the suffix.  The fallback of dembox.terrain.raster_io.write_raster
-    (same signature) until that exists: float64 samples, PixelIsArea, the georef's GeoTIFF
-    geokeys copied (a projected model of unknown CRS without them)."""
-    from pathlib import Path
-    path = Path(path)
-    v = np.asarray(values, np.float64)
-    if v.shape != (georef.nrows, georef.ncols):
-        raise ValueError(f"values of shape {v.shape}, the grid is {(georef.nrows, georef.ncols)}")
-    out = np.where(np.isfinite(v), v, nodata)
-    suffix = path.suffix.lower()
-    if suffix == ".asc":
-        ysouth = georef.north - georef.nrows * georef.dy
-        head = [f"ncols {georef.ncols}", f"nrows {georef.nrows}", f"xllcorner {georef.west!r}",
-                f"yllcorner {ysouth!r}"]
-        if georef.dx == georef.dy:
-            head.append(f"cellsize {georef.dx!r}")
-        else:
-            head += [f"dx {georef.dx!r}", f"dy {georef.dy!r}"]
-        head.append(f"NODATA_value {nodata!r}")
-        with open(path, "w") as fh:
-            fh.write("\n".join(head) + "\n")
-            for row in out:
-                fh.write(" ".join(repr(float(x)) for x in row) + "\n")
-        return
-    if suffix not in (".tif", ".tiff"):
-        raise ValueError(f"{path}: expected a .asc, .tif or .tiff file name")
-    import tifffile
-    tags = dict(georef.geotiff_tags or {})
-    keys = tags.get(_GEOKEYS)
-    if keys is None:
-        # GTModelType = projected (1), GTRasterType = PixelIsArea (1)
-        keys = (1, 1, 0, 2, 1024, 0, 1, 1, 1025, 0, 1, 1)
-    extratags = [(_PIXEL_SCALE, "d", 3, (float(georef.dx), float(georef.dy), 0.0), True),
-                 (_TIEPOINT, "d", 6, (0.0, 0.0, 0.0, float(georef.west), float(georef.north), 0.0), True),
-                 (_GEOKEYS, "H", len(keys), tuple(int(k) for k in keys), True)]
-    if _GEODOUBLES in tags:
-        d = tuple(float(x) for x in np.atleast_1d(tags[_GEODOUBLES]))
-        extratags.append((_GEODOUBLES, "d", len(d), d, True))
-    if _GEOASCII in tags:
-        s = str(tags[_GEOASCII])
-        extratags.append((_GEOASCII, "s", 0, s, True))
-    extratags.append((_GDAL_NODATA, "s", 0, repr(float(nodata)), True))
-    tifffile.imwrite(path, out, extratags=extratags, photometric="minisblack", metadata=None)
-
-
-def read_raster_local(path):
-    """(values (nrows, ncols) with NaN for no data, GridGeoref) of a file written by
-    write_raster_local (the fallback of dembox.terrain.raster_io.read_raster)."""
-    from pathlib import Path
-    from ..terrain.surface import GridGeoref
-    path = Path(path)
-    if path.suffix.lower() == ".asc":
-        head = {}
-        with open(path) as fh:
-            lines = fh.read().splitlines()
-        k = 0
-        while k < len(lines) and lines[k].split() and lines[k].split()[0][0].isalpha():
-            key, val = lines[k].split()[:2]
-            head[key.lower()] = val
-            k += 1
-        v = np.array([[float(x) for x in ln.split()] for ln in lines[k:] if ln.strip()])
-        nodata = float(head["nodata_value"]) if "nodata_value" in head else None
-        dx = float(head.get("cellsize", head.get("dx")))
-        dy = float(head.get("cellsize", head.get("dy")))
-        nrows, ncols = int(head["nrows"]), int(head["ncols"])
-        north = float(head["yllcorner"]) + nrows * dy
-        if nodata is not None:
-            v = np.where(v == nodata, np.nan, v)
-        return v, GridGeoref(nrows=nrows, ncols=ncols, west=float(head["xllcorner"]), north=north, dx=dx, dy=dy,
-                             nodata=nodata, fmt="asc")
-    import tifffile
-    with tifffile.TiffFile(path) as tf:
-        page = tf.pages[0]
-        v = page.asarray().astype(np.float64)
-        tags = {t.code: t.value for t in page.tags.values()}
-    sx, sy = tags[_PIXEL_SCALE][:2]
-    tp = tags[_TIEPOINT]
-    nodata = float(tags[_GDAL_NODATA]) if _GDAL_NODATA in tags else None
-    if nodata is not None:
-        v = np.where(v == nodata, np.nan, v)
-    geo = {c: tags[c] for c in (_GEOKEYS, _GEODOUBLES, _GEOASCII) if c in tags}
-    return v, GridGeoref(nrows=v.shape[0], ncols=v.shape[1], west=float(tp[3] - tp[0] * sx),
-                         north=float(tp[4] + tp[1] * sy), dx=float(sx), dy=float(sy), nodata=nodata, fmt="tif",
-                         geotiff_tags=geo)
