@@ -164,11 +164,7 @@ def model_datasets(model: Model) -> tuple[dict, dict]:
         "orientation": model.initial["quat"][n:].copy(),
         "radius": geo.radius[n:].copy(),
     }
-    features = {
-        "vert_start": geo.vert_start, "vertices": geo.body_vertices, "edge_start": geo.edge_start,
-        "edges": geo.edges, "face_start": geo.face_start, "face_offsets": geo.face_offsets,
-        "face_vertex": geo.face_vertex, "face_normals": geo.body_normals,
-    }
+    features = _stored_features(geo)
     mats = {
         "name": _string_list(model.material_names),
         "density": np.array([model.scenario.materials[m].density for m in model.material_names]),
@@ -194,6 +190,35 @@ def model_datasets(model: Model) -> tuple[dict, dict]:
         "time_step/critical": "s", "time_step/skin": "m", "time_step/gravity": "m/s2",
     }
     return groups, units
+
+
+def _stored_features(geo) -> dict:
+    """The bodies' features for the run file (model.Geometry's CSR arrays), a terrain
+    surface's left empty: its triangles are stored once, in /terrain (store.py)."""
+    keep = np.asarray(geo.body_mesh) < 0
+    if np.all(keep):
+        return {"vert_start": geo.vert_start, "vertices": geo.body_vertices, "edge_start": geo.edge_start,
+                "edges": geo.edges, "face_start": geo.face_start, "face_offsets": geo.face_offsets,
+                "face_vertex": geo.face_vertex, "face_normals": geo.body_normals}
+    nb = keep.shape[0]
+
+    def ranges(start):
+        idx = [np.arange(start[b], start[b + 1]) for b in range(nb) if keep[b]]
+        counts = np.array([start[b + 1] - start[b] if keep[b] else 0 for b in range(nb)], np.int64)
+        return (np.concatenate(idx) if idx else np.zeros(0, np.int64)), np.concatenate([[0], np.cumsum(counts)])
+    v_idx, vert_start = ranges(geo.vert_start)
+    e_idx, edge_start = ranges(geo.edge_start)
+    f_idx, face_start = ranges(geo.face_start)
+    new_vertex = np.full(geo.body_vertices.shape[0], -1, np.int64)
+    new_vertex[v_idx] = np.arange(v_idx.shape[0])
+    sizes = np.diff(geo.face_offsets)[f_idx]
+    loops = (np.concatenate([geo.face_vertex[geo.face_offsets[f]:geo.face_offsets[f + 1]] for f in f_idx])
+             if f_idx.shape[0] else np.zeros(0, np.int64))
+    return {"vert_start": vert_start.astype(np.int64), "vertices": geo.body_vertices[v_idx],
+            "edge_start": edge_start.astype(np.int64), "edges": new_vertex[geo.edges[e_idx]].reshape(-1, 2),
+            "face_start": face_start.astype(np.int64),
+            "face_offsets": np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
+            "face_vertex": new_vertex[loops].astype(np.int64), "face_normals": geo.body_normals[f_idx]}
 
 
 class Rows:
