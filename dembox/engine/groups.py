@@ -13,11 +13,10 @@ import numpy as np
 from numba import njit, prange
 
 from ..model import Features
-from .detection import (FEATURE_EDGE, FEATURE_FACE, FEATURE_VERTEX, SIDE_EDGE_EDGE, SIDE_VERTEX_OF_I,
-                        SIDE_VERTEX_OF_J, segment_distance2)
+from .arrays import write_group
+from .detection import SIDE_EDGE_EDGE, SIDE_VERTEX_OF_I, SIDE_VERTEX_OF_J, segment_distance2
 from .listing import box_gap2, boxes_apart, core_box, list_shape_features, to_body
 from .records import GroupLists
-from .arrays import write_group
 from .surface import surface_pair_groups
 
 PAIR_CHUNK = 16

@@ -58,7 +58,6 @@ def list_shape_features(px, py, pz, sd, geo, reach, write, f_cap, f, out_f):
     """The faces (plane distance and distance outside the polygon), edges and vertices of
     shape sd within reach of the point p (in sd's frame), as shape-table rows written into
     out_f (FEATURE_ROWS) from index f (below f_cap); returns the new f."""
-    bv = geo.shape_vertices
     reach2 = reach * reach
     for face in range(geo.shape_face_start[sd], geo.shape_face_start[sd + 1]):
         margin = abs(px * geo.shape_normals[face, 0] + py * geo.shape_normals[face, 1]
@@ -76,22 +75,40 @@ def list_shape_features(px, py, pz, sd, geo, reach, write, f_cap, f, out_f):
                 out_f[1, f] = face
             f += 1
     for e in range(geo.shape_edge_start[sd], geo.shape_edge_start[sd + 1]):
-        a = geo.shape_edges[e, 0]
-        c = geo.shape_edges[e, 1]
-        t = closest_on_segment(px, py, pz, bv[a, 0], bv[a, 1], bv[a, 2], bv[c, 0], bv[c, 1], bv[c, 2])
-        qx = bv[a, 0] + t * (bv[c, 0] - bv[a, 0]) - px
-        qy = bv[a, 1] + t * (bv[c, 1] - bv[a, 1]) - py
-        qz = bv[a, 2] + t * (bv[c, 2] - bv[a, 2]) - pz
-        if qx * qx + qy * qy + qz * qz < reach2:
-            if write and f < f_cap:
-                out_f[0, f] = FEATURE_EDGE
-                out_f[1, f] = e
-            f += 1
+        f = list_edge(px, py, pz, e, geo, reach2, write, f_cap, f, out_f)
     for w in range(geo.shape_vert_start[sd], geo.shape_vert_start[sd + 1]):
-        qx, qy, qz = bv[w, 0] - px, bv[w, 1] - py, bv[w, 2] - pz
-        if qx * qx + qy * qy + qz * qz < reach2:
-            if write and f < f_cap:
-                out_f[0, f] = FEATURE_VERTEX
-                out_f[1, f] = w
-            f += 1
+        f = list_vertex(px, py, pz, w, geo, reach2, write, f_cap, f, out_f)
+    return f
+
+
+@njit(cache=True, _nrt=False, inline='always')
+def list_edge(px, py, pz, e, geo, reach2, write, f_cap, f, out_f):
+    """Shape edge e into out_f at f (below f_cap) when the point p is closer to it than
+    sqrt(reach2); returns the new f."""
+    bv = geo.shape_vertices
+    a = geo.shape_edges[e, 0]
+    c = geo.shape_edges[e, 1]
+    t = closest_on_segment(px, py, pz, bv[a, 0], bv[a, 1], bv[a, 2], bv[c, 0], bv[c, 1], bv[c, 2])
+    qx = bv[a, 0] + t * (bv[c, 0] - bv[a, 0]) - px
+    qy = bv[a, 1] + t * (bv[c, 1] - bv[a, 1]) - py
+    qz = bv[a, 2] + t * (bv[c, 2] - bv[a, 2]) - pz
+    if qx * qx + qy * qy + qz * qz < reach2:
+        if write and f < f_cap:
+            out_f[0, f] = FEATURE_EDGE
+            out_f[1, f] = e
+        f += 1
+    return f
+
+
+@njit(cache=True, _nrt=False, inline='always')
+def list_vertex(px, py, pz, w, geo, reach2, write, f_cap, f, out_f):
+    """Shape vertex w into out_f at f (below f_cap) when the point p is closer to it than
+    sqrt(reach2); returns the new f."""
+    bv = geo.shape_vertices
+    qx, qy, qz = bv[w, 0] - px, bv[w, 1] - py, bv[w, 2] - pz
+    if qx * qx + qy * qy + qz * qz < reach2:
+        if write and f < f_cap:
+            out_f[0, f] = FEATURE_VERTEX
+            out_f[1, f] = w
+        f += 1
     return f

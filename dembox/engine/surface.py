@@ -20,10 +20,8 @@ import math
 from numba import njit
 
 from .arrays import lower_bound, write_group
-from .detection import FEATURE_EDGE, FEATURE_FACE, FEATURE_VERTEX, SIDE_EDGE_EDGE, SIDE_VERTEX_OF_I, \
-    SIDE_VERTEX_OF_J, segment_distance2
-from .geometry import closest_on_segment
-from .listing import box_gap2, boxes_apart, core_box, list_shape_features, to_body
+from .detection import FEATURE_FACE, SIDE_EDGE_EDGE, SIDE_VERTEX_OF_I, SIDE_VERTEX_OF_J, segment_distance2
+from .listing import box_gap2, boxes_apart, core_box, list_edge, list_shape_features, list_vertex, to_body
 
 GRID_BITS = 21                 # as mesh_body.GRID_BITS
 GRID_MAX = (1 << GRID_BITS) - 1
@@ -116,7 +114,6 @@ def surface_near(px, py, pz, j, geo, reach):
 def _surface_features_near(px, py, pz, j, m, geo, reach, write, f_cap, f, out_f):
     """The triangles, edges and vertices of surface body j within reach of p (j's frame),
     as shape-table rows into out_f from f; returns the new f."""
-    bv = geo.shape_vertices
     sj = geo.shape_index[j]
     sf0 = geo.shape_face_start[sj]
     sv0 = geo.shape_vert_start[sj]
@@ -140,31 +137,13 @@ def _surface_features_near(px, py, pz, j, m, geo, reach, write, f_cap, f, out_f)
                         f += 1
                     for side in range(3):
                         e = geo.shape_face_edges[geo.shape_face_poly[face] + side]
-                        if geo.shape_edge_face[e, 0] != face:
-                            continue
-                        a = geo.shape_edges[e, 0]
-                        c = geo.shape_edges[e, 1]
-                        s = closest_on_segment(px, py, pz, bv[a, 0], bv[a, 1], bv[a, 2], bv[c, 0], bv[c, 1],
-                                               bv[c, 2])
-                        qx = bv[a, 0] + s * (bv[c, 0] - bv[a, 0]) - px
-                        qy = bv[a, 1] + s * (bv[c, 1] - bv[a, 1]) - py
-                        qz = bv[a, 2] + s * (bv[c, 2] - bv[a, 2]) - pz
-                        if qx * qx + qy * qy + qz * qz < reach2:
-                            if write and f < f_cap:
-                                out_f[0, f] = FEATURE_EDGE
-                                out_f[1, f] = e
-                            f += 1
+                        if geo.shape_edge_face[e, 0] == face:
+                            f = list_edge(px, py, pz, e, geo, reach2, write, f_cap, f, out_f)
                     fo = geo.face_offsets[geo.face_start[j] + t]
                     for corner in range(3):
                         w = geo.face_vertex[fo + corner] - vj0 + sv0
-                        if geo.shape_vertex_face[w] != face:
-                            continue
-                        qx, qy, qz = bv[w, 0] - px, bv[w, 1] - py, bv[w, 2] - pz
-                        if qx * qx + qy * qy + qz * qz < reach2:
-                            if write and f < f_cap:
-                                out_f[0, f] = FEATURE_VERTEX
-                                out_f[1, f] = w
-                            f += 1
+                        if geo.shape_vertex_face[w] == face:
+                            f = list_vertex(px, py, pz, w, geo, reach2, write, f_cap, f, out_f)
     return f
 
 
