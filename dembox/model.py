@@ -19,7 +19,7 @@ from . import shapes as shp
 Geometry = namedtuple("Geometry", [
     "nfree", "mass", "inv_mass", "inertia", "inv_inertia", "radius", "core_radius", "material",
     "vert_start", "body_vertices", "edge_start", "edges", "face_start", "face_offsets",
-    "face_vertex", "body_normals", "body_closed", "face_offset", "face_edge_normal", "face_edge_offset",
+    "face_vertex", "body_normals", "body_closed",
     "vertex_nbr_start", "vertex_nbr",
     # the same body-frame data once per distinct shape (shape tables): the hot loops read these,
     # so that a thousand bricks share one small table that stays in cache; shape_index[b] is
@@ -455,6 +455,8 @@ def build_model(scenario, *, allow_unstable_dt: bool | None = None) -> Model:
         inv_inertia = np.where(np.isfinite(inertia), 1.0 / inertia, 0.0)
 
     feats = assemble_features(body_shapes)
+    for unused in ("face_offset", "face_edge_normal", "face_edge_offset"):   # the kernels read the shape tables' copies
+        del feats[unused]
     feats.update(assemble_shape_tables(body_shapes))
     terrains = tuple(sup.surface for sup in scenario.supports if sup.type in ("mesh", "grid"))
     face_materials = {id(support_shapes[sup.name]): np.array([mat_index[m] for m in sup.surface.materials],

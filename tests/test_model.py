@@ -169,6 +169,17 @@ def test_features_assembled_per_shape_equal_the_global_computation():
     assert np.array_equal(geo.body_vertices, V) and np.array_equal(geo.face_offsets, offsets)
     assert np.array_equal(geo.face_vertex, fv) and np.array_equal(geo.body_normals, N)
     assert np.array_equal(geo.edges, np.concatenate(edges))
-    for name, value in {**planes, **nbrs}.items():
+    for name, value in nbrs.items():
         assert np.array_equal(getattr(geo, name), value), name
+    # the face planes, kept once per shape (the kernels read the shape tables): each body's
+    # rows of its shape's table are those of the whole-scene computation
+    for b in range(geo.shape_index.shape[0]):
+        sh = geo.shape_index[b]
+        f0, f1 = geo.face_start[b], geo.face_start[b + 1]
+        s0 = geo.shape_face_start[sh]
+        assert np.array_equal(geo.shape_face_offset[s0:s0 + f1 - f0], planes["face_offset"][f0:f1])
+        e0, e1 = offsets[f0], offsets[f1]
+        p0 = geo.shape_face_poly[s0]
+        assert np.array_equal(geo.shape_face_edge_normal[p0:p0 + e1 - e0], planes["face_edge_normal"][e0:e1])
+        assert np.array_equal(geo.shape_face_edge_offset[p0:p0 + e1 - e0], planes["face_edge_offset"][e0:e1])
     assert geo.vert_start[-1] == V.shape[0] and geo.face_start[-1] == len(loops)
