@@ -80,8 +80,57 @@ def core_penetration(geo, wv, wn, i, j) -> float:
     return float(np.min(overlap))
 
 
+def _face_boxes(geo, wv, j) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(faces, lo, hi): the faces of body j and their bounding boxes (world)."""
+    f0, f1 = int(geo.face_start[j]), int(geo.face_start[j + 1])
+    faces = np.arange(f0, f1)
+    off = geo.face_offsets
+    sizes = off[f0 + 1:f1 + 1] - off[f0:f1]
+    owner = np.repeat(np.arange(f1 - f0), sizes)
+    pts = wv[geo.face_vertex[off[f0]:off[f1]]]
+    lo = np.full((f1 - f0, 3), np.inf)
+    hi = np.full((f1 - f0, 3), -np.inf)
+    np.minimum.at(lo, owner, pts)
+    np.maximum.at(hi, owner, pts)
+    return faces, lo, hi
+
+
+def surface_core_penetration(geo, wv, wn, i, j, boxes=None) -> float:
+    """Penetration depth of the convex core of body i into the terrain surface j (a support
+    of triangles, geometry.body_mesh[j] >= 0), which is not convex: the deepest of i's core
+    into any one of its faces, each a flat convex core (separating axes: the face's normal,
+    the in-plane normals of its edges, i's axes and the cross products of their edges).
+    Only the faces whose bounding box meets that of i's core are tested; <= 0 (minus a lower
+    bound of the distance to the nearest of them, or -inf without any) when none intersects.
+    boxes: _face_boxes(geo, wv, j), computed once for many calls."""
+    vi = wv[geo.vert_start[i]:geo.vert_start[i + 1]]
+    faces, lo, hi = boxes if boxes is not None else _face_boxes(geo, wv, j)
+    near = np.all((lo <= vi.max(axis=0) + CORE_TOLERANCE) & (hi >= vi.min(axis=0) - CORE_TOLERANCE), axis=1)
+    ai, ei = _axes(geo, wv, wn, i)
+    best = -np.inf
+    for f in faces[near].tolist():
+        pts = wv[geo.face_vertex[geo.face_offsets[f]:geo.face_offsets[f + 1]]]
+        n = wn[f]
+        e = np.roll(pts, -1, axis=0) - pts
+        e = e / np.linalg.norm(e, axis=1)[:, None]
+        parts = [ai, n[None, :], np.cross(n, e)]
+        if ei.shape[0]:
+            cr = np.cross(ei[:, None, :], e[None, :, :]).reshape(-1, 3)
+            norm = np.linalg.norm(cr, axis=1)
+            keep = norm > 1.0e-9
+            parts.append(cr[keep] / norm[keep, None])
+        axes = np.concatenate(parts)
+        pi = vi @ axes.T
+        pj = pts @ axes.T
+        overlap = np.minimum(pi.max(axis=0) - pj.min(axis=0), pj.max(axis=0) - pi.min(axis=0))
+        best = max(best, float(np.min(overlap)))
+    return best
+
+
 def initial_overlaps(sim) -> OverlapReport:
-    """The overlaps of an initialised Simulation (its contacts at the current step)."""
+    """The overlaps of an initialised Simulation (its contacts at the current step).  A pair
+    with a terrain surface (a support of triangles) is tested face by face
+    (surface_core_penetration): the surface is not a convex core."""
     from .engine import broad_phase
     m = sim.model
     geo = m.geometry
@@ -89,7 +138,17 @@ def initial_overlaps(sim) -> OverlapReport:
     rep = OverlapReport()
     pair_i, pair_j = broad_phase.body_pairs(geo, st.pos, st.world_vertices, st.world_normals, 0.0,
                                             sim.active, st.rot, parallel=sim.parallel)
+    surface = np.asarray(getattr(geo, "body_mesh", np.full(geo.radius.shape[0], -1)))
+    boxes = {}
     for i, j in zip(pair_i.tolist(), pair_j.tolist()):
+        if surface[j] >= 0 or surface[i] >= 0:
+            body, surf = (i, j) if surface[j] >= 0 else (j, i)
+            if surf not in boxes:
+                boxes[surf] = _face_boxes(geo, st.world_vertices, surf)
+            depth = surface_core_penetration(geo, st.world_vertices, st.world_normals, body, surf, boxes[surf])
+            if depth > CORE_TOLERANCE:
+                rep.intersecting.append((i, j, depth))
+            continue
         depth = core_penetration(geo, st.world_vertices, st.world_normals, i, j)
         if depth > CORE_TOLERANCE:
             rep.intersecting.append((i, j, depth))
