@@ -4,7 +4,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
 .PHONY: demo test install clean clean-packings paper-random paper-ordered paper-bevel small-random small-ordered small-bevel \
-	paper-calibration calibration-support sweep-small-seeds
+	paper-calibration calibration-support sweep-small-seeds terrain-demo paper-random-mesh small-random-mesh
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -64,6 +64,36 @@ small-ordered: $(STAMP)
 small-bevel: $(STAMP)
 	$(call RUN_RESUMABLE,scenarios/small_ordered_bevel.toml,small_ordered_bevel.h5)
 	$(call ANALYSE,small_ordered_bevel.h5,small_ordered_bevel,small_*,small)
+
+# The paper's random pour with its two plates as one triangulated surface (scenarios/paper_device_plates.obj,
+# docs/terrain.md "The paper's device as a mesh"): long, as paper-random.
+paper-random-mesh: $(STAMP)
+	$(call RUN_RESUMABLE,scenarios/paper_random_40l_mesh.toml,paper_random_40l_mesh.h5)
+	$(call ANALYSE,paper_random_40l_mesh.h5,paper_random_40l_mesh,paper_*,paper)
+
+small-random-mesh: $(STAMP)
+	$(call RUN_RESUMABLE,scenarios/small_random_mesh.toml,small_random_mesh.h5)
+	$(call ANALYSE,small_random_mesh.h5,small_random_mesh,small_*,small)
+
+# The valley example (docs/terrain.md): 300 rock blocks down a 35 degree gully onto its fan, on the
+# raster of scenarios/terrain/ (scripts/make_valley.py writes it); resumable; then the deposit's metrics,
+# figures and a ParaView time series (.pvd) in analysis/terrain/.  One Numba thread unless
+# TERRAIN_THREADS says otherwise: on a shared 2-core host, two threads run up to 100 times slower
+# whenever another process holds a core (docs/terrain.md, "Known limitations").
+TERRAIN_THREADS ?= 1
+TERRAIN := analysis/terrain
+terrain-demo: export NUMBA_NUM_THREADS = $(TERRAIN_THREADS)
+terrain-demo: $(STAMP)
+	$(call RUN_RESUMABLE,scenarios/terrain/valley.toml,valley.h5)
+	@mkdir -p $(TERRAIN)
+# TERRAIN-ANALYSIS (not merged yet): the thickness raster above the ground comes from the terrain
+# analysis; once `dembox analyse` has it, add its option to the next line (`--raster both` in the
+# terrain-analysis branch: $(TERRAIN)/valley_metrics_thickness.tif and .asc) and drop `surface = []`
+# from the [analysis] table of scripts/make_valley.py (then rerun the script).
+	$(BIN)/dembox analyse valley.h5 -o $(TERRAIN)/valley_metrics.nc --quiet > $(TERRAIN)/valley_metrics.txt
+	@cat $(TERRAIN)/valley_metrics.txt
+	$(BIN)/dembox plot $(TERRAIN)/valley_metrics.nc -o $(TERRAIN)
+	$(BIN)/dembox export valley.h5 --vtk $(TERRAIN)/vtk --every 10 --quiet
 
 # Calibration (docs/calibration.md): synthetic films of the six launches of scenarios/calibration/
 # (Table 1 laws, noise 0.3 mm), identified, then calibrated per contact type; the recovered table
