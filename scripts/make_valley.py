@@ -272,7 +272,7 @@ dt_safety = 0.5              # 2.2e-4 s: twice the default, as scenarios/small_r
                              # a single avalanche's deposit is limited by its chaos, not by dt, up to 0.5)
 gravity = [0.0, -9.81, 0.0]  # m/s2
 seed = {seed}                    # (nothing random in the run itself: the blocks' orientations come from the generator)
-skin = 0.1                   # m, Verlet-list skin (blocks travel at up to ~25 m/s)
+skin = 0.1                   # m, Verlet-list skin (blocks travel at up to ~20 m/s)
 
 [output]
 file = "valley.h5"
@@ -282,7 +282,7 @@ checkpoint_every = 5.0       # s of simulated time
 # Contact laws (dembox's bilinear normal law, incremental Coulomb friction; docs/physics.md).
 # ILLUSTRATIVE values, not calibrated on any site: en2 (the square of the normal restitution) and
 # mu in the ranges used in rockfall practice (normal restitution about 0.5 on bedrock, about 0.3 on
-# talus and on soil with vegetation; friction angles of 30-40 degrees), kt/kn as the paper's Table 1.
+# talus and on soil with vegetation; friction angles of 30-35 degrees), kt/kn as the paper's Table 1.
 # kn is scaled to the blocks' mass and speeds, not to the rock's modulus: a normal contact lasts
 # pi sqrt(m/kn) = 6 ms for a 356 kg cobble, 14 ms for a 2 t block (dt = "auto" 2.2e-4 s); a 5.8 t
 # boulder at rest on 4 corners presses 0.14 mm into the ground, and a 1.7 t block tumbling onto a
