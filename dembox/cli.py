@@ -873,3 +873,7 @@ def study_dt(scenario, dt_list, fraction_list, **kw):
 def study_kn(scenario, kn_list, pair, **kw):
     """Run SCENARIO at each stiffness kn: the error of its answer against the reference, and its wall time."""
     _run_study("kn", scenario, kn_list, "kn", pair=pair, **kw)
+
+
+if __name__ == "__main__":          # python -m dembox.cli (python -m dembox also works)
+    main()

@@ -471,7 +471,8 @@ def build_model(scenario, *, allow_unstable_dt: bool | None = None) -> Model:
         nfree=np.int64(nfree), mass=mass, inv_mass=inv_mass, inertia=inertia, inv_inertia=inv_inertia,
         radius=np.array([s.radius for s in body_shapes], float), core_radius=core_radius,
         material=np.array(mats, np.int64),
-        body_closed=np.array([s.nf >= 4 for s in body_shapes], np.bool_), **feats)
+        # (a terrain surface is open, even a closed mesh: it need not be convex)
+        body_closed=np.array([s.nf >= 4 and s.kind != "surface" for s in body_shapes], np.bool_), **feats)
 
     law = build_law(scenario.interactions, mat_index)
 

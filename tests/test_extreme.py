@@ -508,3 +508,30 @@ def test_a_body_kilometres_away_costs_nothing():
     keep = [(i, j) for i, j in zip(*ref) if i > 1 and j > 1]
     assert list(zip(*got)) == keep
     assert t_far < 10.0 * t_ref + 0.01
+
+
+def test_a_vertex_leaving_a_face_of_a_many_faced_polyhedron_opens(tmp_path):
+    """A box's corner touching an icosahedral rock (faces 41 degrees apart) loads, unloads
+    and opens: it is not carried onto the neighbouring face whose plane it is behind (which
+    made an overlap of 0.114 m > r_i + r_j = 0.1 m and injected 1.9e5 J before the fix).
+    The energy budget closes to 1e-3 of the energy that flowed, and no contact is ever
+    deeper than r_i + r_j (tests/data/deep_vertex_reopen.toml)."""
+    from pathlib import Path
+
+    from dembox.engine.simulation import Simulation
+    from dembox.model import build_model
+    from dembox.scenario import load_scenario
+    sc = load_scenario(Path(__file__).resolve().parent / "data" / "deep_vertex_reopen.toml")
+    sim = Simulation(build_model(sc))
+    sim.initialise()
+    geo = sim.model.geometry
+    touched = 0
+    for _ in range(40):
+        sim.advance(5)
+        c = sim.contacts()
+        touched += c["kind"].shape[0]
+        assert np.all(c["overlap"] <= geo.radius[c["body_i"]] + geo.radius[c["body_j"]])
+    assert touched > 0                      # they did collide
+    e = sim.energies()
+    e0 = sim.initial_energy
+    assert abs(e["total"] - e0["total"]) < 1e-3 * e0["total"]

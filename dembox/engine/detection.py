@@ -661,7 +661,11 @@ def vertex_group_contact(c, feats, g, geo, wv, pos, rot, useful_gap):
     found = ftype != FEATURE_NONE and dist < rsum
     inside = (found and ftype != FEATURE_FACE and geo.body_closed[other]
               and max_plane < 0.0 and max_plane > -math.inf)
-    deep = inside or (touching and not found)
+    # a touching vertex now out of reach went through the surface, unless it is in front of
+    # a listed face of a closed (convex) core: it is then outside the core, and the
+    # contact simply opened (on a polyhedron whose faces are less than 60 degrees apart it
+    # would otherwise be carried onto a neighbouring face it is behind, deeper than r_i + r_j)
+    deep = inside or (touching and not found and not (geo.body_closed[other] and max_plane >= 0.0))
     nx = ny = nz = 0.0
     if not deep:
         nx = r00 * nbx + r01 * nby + r02 * nbz

@@ -26,8 +26,8 @@ def surface_report(spec, surface) -> list[str]:
         o = g.origin
         cell = _g(g.dx) if g.dx == g.dy else f"{_g(g.dx)} x {_g(g.dy)}"
         lines.append(f"  grid: {g.nrows} x {g.ncols} cells (nrows x ncols), cell {cell} m, north-west corner "
-                     f"E {_g(g.west)}, N {_g(g.north)} ({g.fmt}); world origin at E {_g(o[0])}, Z {_g(o[1])}, "
-                     f"N {_g(o[2])}")
+                     f"E {_map(g.west)}, N {_map(g.north)} ({g.fmt}); world origin at E {_map(o[0])}, "
+                     f"Z {_map(o[1])}, N {_map(o[2])}")
         if surface.holes:
             lines.append("  warning: " + hole_summary(surface.elevation))
         else:
@@ -57,3 +57,8 @@ def terrain_report(scenario) -> list[str]:
         else:
             out += surface_report(s, s.surface)
     return out
+
+
+def _map(x: float) -> str:
+    """A map coordinate in m, to the millimetre (easting and northing have 6 or 7 digits)."""
+    return f"{x:.3f}".rstrip("0").rstrip(".")
