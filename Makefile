@@ -86,10 +86,8 @@ terrain-demo: export NUMBA_NUM_THREADS = $(TERRAIN_THREADS)
 terrain-demo: $(STAMP)
 	$(call RUN_RESUMABLE,scenarios/terrain/valley.toml,valley.h5)
 	@mkdir -p $(TERRAIN)
-# TERRAIN-ANALYSIS (not merged yet): the thickness raster above the ground comes from the terrain
-# analysis; once `dembox analyse` has it, add its option to the next line (`--raster both` in the
-# terrain-analysis branch: $(TERRAIN)/valley_metrics_thickness.tif and .asc) and drop `surface = []`
-# from the [analysis] table of scripts/make_valley.py (then rerun the script).
+# the analysis maps the deposit onto the ground: the thickness raster in the valley's own
+# georeference ($(TERRAIN)/valley_metrics_thickness.tif and .asc, for QGIS over valley.tif)
 	$(BIN)/dembox analyse valley.h5 -o $(TERRAIN)/valley_metrics.nc --quiet > $(TERRAIN)/valley_metrics.txt
 	@cat $(TERRAIN)/valley_metrics.txt
 	$(BIN)/dembox plot $(TERRAIN)/valley_metrics.nc -o $(TERRAIN)

@@ -345,12 +345,6 @@ downstream = {down}   # the gully's direction at its mouth (south-east)
 up = [0.0, 1.0, 0.0]
 release_point = {rel}   # the upstream end of the released mass, on the gully floor (phi_app's apex)
 cell = 0.5                   # m
-# TERRAIN-ANALYSIS: no supporting surface for now, so H is the height of the blocks' own columns
-# (top minus the lowest block there): the analysis of main rasterises a support face by face on the
-# deposit's grid, far too slow for 27 000 triangles (over 10 min). Remove this line once the terrain
-# analysis (thickness above the ground, on the raster's grid) is merged: the default is then the
-# terrain itself.
-surface = []
 '''
 
 
