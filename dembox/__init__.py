@@ -7,8 +7,12 @@ __version__ = "0.1.0"
 #: trajectory (a change that only saves work keeps it).  Saved packings are keyed by it
 #: and run files record it; a run file of another revision is not resumed (it would mix
 #: two models).  1: up to the contact hand-overs; 2: a contact that takes over an
-#: existing overlap starts on the unloading line (docs/physics.md, "Hand-overs").
-PHYSICS_VERSION = 2
+#: existing overlap starts on the unloading line (docs/physics.md, "Hand-overs"); 3: a
+#: vertex leaving a face of a convex core opens when it is in front of a listed face,
+#: instead of being carried as a deep contact onto a neighbouring face less than 60 deg
+#: away that it is behind (polyhedra with close faces, bevelled bricks; boxes and the
+#: paper's plain bricks are unchanged bit for bit: tests/test_bit_identity.py).
+PHYSICS_VERSION = 3
 
 # A process started by one of ours (a worker of a study, of Dask) inherits the kernel cache
 # directory that dembox.engine chose (NUMBA_CACHE_DIR under ~/.cache/dembox/numba/<hash>);

@@ -36,8 +36,10 @@ RECORDED = {
 
 
 def test_the_hashes_belong_to_this_physics_version():
-    # recorded at physics version 2: a new version must record its own hashes
-    assert PHYSICS_VERSION == 2
+    # recorded at physics version 2 and unchanged at 3 (version 3 changed how a vertex opens
+    # on polyhedra whose faces are less than 60 degrees apart: these scenes have boxes only,
+    # faces 90 degrees apart); a new version must check or record its own hashes
+    assert PHYSICS_VERSION == 3
 
 
 @pytest.mark.parametrize("threads", [1, 2])
