@@ -57,16 +57,17 @@ radius = 0.001
 """
 
 
-def _incline(theta_deg, x0=0.0):
+def _incline(theta_deg, x0=0.0, lift=0.005):
     """A brick lying flat on the plane through the origin descending along +x at theta,
-    its core 2 mm (the two radii) above the plane's core: (scenario, u, v, origin, n)."""
+    its centre lift above the plane's core (5 mm: its core 2 mm, the two radii, above it):
+    (scenario, u, v, origin, n)."""
     th = math.radians(theta_deg)
     down = np.array([math.cos(th), -math.sin(th), 0.0])
     n = np.array([math.sin(th), math.cos(th), 0.0])
     origin = -0.5 * down - np.array([0.0, 0.0, 0.15])
     u = 1.0 * down
     v = np.array([0.0, 0.0, 0.3])
-    pos = x0 * down + (0.003 + 0.002) * n
+    pos = x0 * down + lift * n
     def arr(x):
         return "[" + ", ".join(repr(float(c)) for c in x) + "]"
     text = SCENE.format(position=arr(pos), orientation=arr([0.0, 0.0, -theta_deg]), origin=arr(origin), u=arr(u),
@@ -304,3 +305,28 @@ def test_a_core_through_a_surface_is_measured_as_through_the_rectangle(height):
         depths.append(rep.intersecting[0][2])
     assert depths[0] == pytest.approx(0.0065 - height, abs=1e-12)
     assert depths[1] == pytest.approx(depths[0], abs=1e-12)
+
+
+@pytest.mark.parametrize("lift, intersecting, shallow", [
+    (0.0055, False, False),    # 0.5 mm above: apart
+    (0.004, False, True),      # the shells overlap by 1 mm, the cores are apart
+    (0.001, True, False),      # the core crosses the slope's core by 2 mm
+])
+def test_a_brick_on_the_slope_of_a_folded_surface_is_not_inside_it(lift, intersecting, shallow):
+    """A 45 deg slope folded onto a horizontal run-out, one surface of 4 triangles (the
+    paper's device as a mesh): a brick on the slope lies inside the surface's convex hull
+    but not in the surface; overlaps.py tests it triangle by triangle."""
+    from dembox.overlaps import initial_overlaps
+    sc, *_ = _incline(45.0, x0=-0.5 * math.sqrt(2.0), lift=lift)
+    P = np.array([[-1.0, 1.0, -0.5], [-1.0, 1.0, 0.5], [0.0, 0.0, -0.5], [0.0, 0.0, 0.5], [1.5, 0.0, -0.5],
+                  [1.5, 0.0, 0.5]])
+    fold = surface("ground", P, np.array([[0, 1, 3], [0, 3, 2], [2, 3, 5], [2, 5, 4]]), 0.001)
+    sim = Simulation(build_model(with_surface(sc, "ground", fold)))
+    sim.initialise()
+    rep = initial_overlaps(sim)
+    assert bool(rep.intersecting) == intersecting
+    assert (rep.shallow_count > 0) == shallow
+    if intersecting:
+        assert rep.intersecting[0][2] == pytest.approx(0.002, abs=1e-9)
+    if shallow:
+        assert rep.shallow_max == pytest.approx(0.001, abs=1e-9)

@@ -43,3 +43,12 @@ def read_bytes(path, key: str = "file") -> bytes:
     except OSError as e:
         raise TerrainError("an existing, readable file", f"{p}: {e.strerror or type(e).__name__}",
                            key) from None
+
+
+def is_float(s: str) -> bool:
+    """Whether the text s reads as a number (the parsers' token test)."""
+    try:
+        float(s)
+    except ValueError:
+        return False
+    return True

@@ -46,7 +46,7 @@ from typing import Callable
 
 import numpy as np
 
-from .errors import TerrainError, read_bytes
+from .errors import TerrainError, is_float as _is_float, read_bytes
 from .surface import TerrainSurface
 
 SUFFIXES = (".obj", ".stl", ".ply")
@@ -426,14 +426,6 @@ def _vertices_before_faces(text: str, nf: int) -> np.ndarray:
             out[k] = nv
             k += 1
     return out
-
-
-def _is_float(s: str) -> bool:
-    try:
-        float(s)
-    except ValueError:
-        return False
-    return True
 
 
 def _is_int(s: str) -> bool:

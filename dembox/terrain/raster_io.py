@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import TerrainError, read_bytes
+from .errors import TerrainError, is_float as _is_float, read_bytes
 from .surface import GridGeoref, TerrainSurface
 
 SUFFIXES = (".asc", ".tif", ".tiff")
@@ -218,14 +218,6 @@ def _parse_asc(data: bytes, p: str, key: str) -> tuple[np.ndarray, GridGeoref]:
     georef = GridGeoref(nrows=nrows, ncols=ncols, west=west, north=south + nrows * dy, dx=dx, dy=dy,
                         nodata=nodata, fmt="asc", prj=prj)
     return values, georef
-
-
-def _is_float(s: str) -> bool:
-    try:
-        float(s)
-    except ValueError:
-        return False
-    return True
 
 
 def _token_line(body: str, k: int, first_line: int) -> tuple[int, int]:
