@@ -43,8 +43,7 @@ FLAT_ANGLE = 1.0e-3
 #: cone tests at run time accept a normal up to this sine outside the cone (rounding)
 CONE_TOLERANCE = 1.0e-9
 
-EDGE_FLAT = 1          # shape_edge_flags bit: no edge-edge contact
-EDGE_CONE = 2          # shape_edge_flags bit: edge-edge contacts pass the crest cone test
+EDGE_FLAT = 1          # shape_edge_flags bit: no edge-edge contact (the others pass the crest cone test)
 VERTEX_CORNER = 1      # shape_vertex_flags bit: may meet a block's face (cone test at run time)
 
 
@@ -113,8 +112,7 @@ def mesh_topology(vertices: np.ndarray, triangles: np.ndarray) -> MeshTopology:
         m0 = inward(edge_opp[two, 0])
         m1 = inward(edge_opp[two, 1])
         flat = np.linalg.norm(m0 + m1, axis=1) < 2.0 * math.sin(0.5 * FLAT_ANGLE)
-        f = np.where(flat, EDGE_FLAT, EDGE_CONE)
-        flags[two] = f
+        flags[two] = np.where(flat, EDGE_FLAT, 0)
     vf = np.full(nv, nt, np.int64)
     np.minimum.at(vf, t.reshape(-1), np.repeat(np.arange(nt, dtype=np.int64), 3))
     vertex_face = np.where(vf < nt, vf, -1)

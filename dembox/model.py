@@ -281,11 +281,12 @@ def assemble_shape_tables(body_shapes) -> dict:
             "shape_face_edge_offset": t["face_edge_offset"]}
 
 
-def surface_tables(body_shapes, feats, face_materials=None) -> dict:
+def surface_tables(body_shapes, feats, surfaces) -> dict:
     """The terrain fields of the Geometry (see its comment): the topology and triangle grid
     of every surface body (mesh_body), neutral values (-1, 0, empty) for every other.
-    face_materials: id(shape) -> (nt,) material indices of each surface's triangles."""
-    from .mesh_body import mesh_grid, mesh_topology
+    surfaces: id(shape) -> (mesh_body.MeshTopology, (nt,) material index of each triangle) of
+    every surface shape."""
+    from .mesh_body import mesh_grid
     nb = len(body_shapes)
     body_mesh = np.full(nb, -1, np.int64)
     shape_rows = {}
@@ -303,11 +304,9 @@ def surface_tables(body_shapes, feats, face_materials=None) -> dict:
     face_material = np.full(feats["shape_face_offset"].shape[0], -1, np.int64)
     origins, cells, bases, keys, starts, faces = [], [], [0], [], [], []
     mesh_of_shape = {}
-    materials_of_shape = face_materials or {}
     entries = 0
     for row, s in shape_rows.values():
-        topo = _TOPOLOGY[id(s)][1] if id(s) in _TOPOLOGY else mesh_topology(s.vertices,
-                                                                               s.face_vertices.reshape(-1, 3))
+        topo, materials = surfaces[id(s)]
         grid = mesh_grid(s.vertices, s.face_vertices.reshape(-1, 3))
         v0 = int(feats["shape_vert_start"][row])
         e0 = int(feats["shape_edge_start"][row])
@@ -319,7 +318,7 @@ def surface_tables(body_shapes, feats, face_materials=None) -> dict:
         edge_flags[e0:e0 + s.ne] = topo.edge_flags
         vertex_face[v0:v0 + s.nv] = np.where(topo.vertex_face >= 0, topo.vertex_face + f0, -1)
         vertex_flags[v0:v0 + s.nv] = topo.vertex_flags
-        face_material[f0:f0 + nt] = materials_of_shape[id(s)]
+        face_material[f0:f0 + nt] = materials
         mesh_of_shape[id(s)] = (len(origins), topo)
         origins.append(grid.origin)
         cells.append(grid.cell)
@@ -376,12 +375,8 @@ def shape_from_spec(spec) -> "shp.Shape":
     raise ValueError(f"unknown shape type {spec.type!r}")
 
 
-#: the topology of each surface shape made by _support_shape, for surface_tables (the shape
-#: kept with it so that its id stays unique); emptied by build_model
-_TOPOLOGY: dict = {}
-
-
 def _support_shape(sup):
+    """(shape, position, orientation, topology: a terrain surface's, else None) of a support."""
     if sup.type in ("mesh", "grid"):
         from .mesh_body import mesh_topology, surface_shape
         surf = sup.surface
@@ -389,14 +384,13 @@ def _support_shape(sup):
             raise ValueError(f"support '{sup.name}': the terrain file was not loaded (parse_scenario load_files)")
         topo = mesh_topology(surf.vertices, surf.triangles)
         s = surface_shape(sup.name, surf.vertices, surf.triangles, sup.radius, topo)
-        _TOPOLOGY[id(s)] = (s, topo)
-        return s, np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0])
+        return s, np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), topo
     if sup.type == "rectangle":
         s = shp.rectangle_shape(sup.name, sup.origin, sup.u, sup.v, sup.radius)
-        return s, np.asarray(s.frame_offset, float), np.array([1.0, 0.0, 0.0, 0.0])
+        return s, np.asarray(s.frame_offset, float), np.array([1.0, 0.0, 0.0, 0.0]), None
     if sup.type == "box":
         s = shp.box_shape(sup.name, sup.size, sup.radius)
-        return s, np.asarray(sup.position, float), np.asarray(sup.orientation, float)
+        return s, np.asarray(sup.position, float), np.asarray(sup.orientation, float), None
     raise ValueError(f"unknown support type {sup.type!r}")
 
 
@@ -433,8 +427,12 @@ def build_model(scenario, *, allow_unstable_dt: bool | None = None) -> Model:
         inertias.append(rho * np.asarray(s.inertia_unit, float))
     nfree = len(body_shapes)
     support_shapes = {}
+    surfaces = {}           # id(shape) -> (topology, triangle materials) of the terrain surfaces
     for sup in scenario.supports:
-        s, p, q = _support_shape(sup)
+        s, p, q, topo = _support_shape(sup)
+        if topo is not None:
+            surfaces[id(s)] = (topo, np.array([mat_index[m] for m in sup.surface.materials],
+                                              np.int64)[sup.surface.material])
         support_shapes[sup.name] = s
         body_shapes.append(s)
         names.append(sup.name)
@@ -459,11 +457,7 @@ def build_model(scenario, *, allow_unstable_dt: bool | None = None) -> Model:
         del feats[unused]
     feats.update(assemble_shape_tables(body_shapes))
     terrains = tuple(sup.surface for sup in scenario.supports if sup.type in ("mesh", "grid"))
-    face_materials = {id(support_shapes[sup.name]): np.array([mat_index[m] for m in sup.surface.materials],
-                                                              np.int64)[sup.surface.material]
-                      for sup in scenario.supports if sup.type in ("mesh", "grid")}
-    feats.update(surface_tables(body_shapes, feats, face_materials))
-    _TOPOLOGY.clear()
+    feats.update(surface_tables(body_shapes, feats, surfaces))
     core_radius = np.array([float(np.max(np.linalg.norm(np.asarray(s.vertices, float).reshape(-1, 3),
                                                          axis=1))) if s.nv else 0.0
                             for s in body_shapes])

@@ -25,6 +25,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .mesh_body import GRID_BITS
+
 #: cores closer than this count as touching, not intersecting (m): rounding of positions
 CORE_TOLERANCE = 1.0e-10
 #: shallow overlaps above this fraction of r_i + r_j are reported
@@ -87,11 +89,11 @@ def _triangles_near(geo, wv, b, j) -> np.ndarray:
     pts = wv[geo.vert_start[b]:geo.vert_start[b + 1]]
     origin = geo.mesh_grid_origin[m]
     cell = float(geo.mesh_grid_cell[m])
-    top = (1 << 21) - 1
+    top = (1 << GRID_BITS) - 1
     clo = np.clip(np.floor((pts.min(axis=0) - origin) / cell).astype(np.int64), 0, top)
     chi = np.clip(np.floor((pts.max(axis=0) - origin) / cell).astype(np.int64), 0, top)
     cx, cy, cz = np.meshgrid(*(np.arange(a, c + 1) for a, c in zip(clo, chi)), indexing="ij")
-    keys = (cx.ravel() << 42) | (cy.ravel() << 21) | cz.ravel()
+    keys = (cx.ravel() << (2 * GRID_BITS)) | (cy.ravel() << GRID_BITS) | cz.ravel()
     base0, base1 = int(geo.mesh_cell_base[m]), int(geo.mesh_cell_base[m + 1])
     table = geo.mesh_cell_keys[base0:base1]
     if table.shape[0] == 0:

@@ -22,22 +22,9 @@ def surface(name, vertices, triangles, radius, material="forex"):
 
 def with_surface(scenario, support_name, surf):
     """The scenario with the support of this name replaced by a terrain support of surf."""
-    sups = []
-    for s in scenario.supports:
-        if s.name == support_name:
-            fields = {f.name: getattr(s, f.name) for f in dataclasses.fields(s)}
-            fields.update(type="mesh", surface=surf, radius=surf.radius)
-            s = _Spec(**fields)
-        sups.append(s)
-    return dataclasses.replace(scenario, supports=tuple(sups))
-
-
-class _Spec:
-    """A stand-in SupportSpec (attributes only)."""
-
-    def __init__(self, **kw):
-        self.__dict__.update(kw)
-        self.__dict__.setdefault("surface", None)
+    sups = tuple(dataclasses.replace(s, type="mesh", surface=surf, radius=surf.radius) if s.name == support_name
+                 else s for s in scenario.supports)
+    return dataclasses.replace(scenario, supports=sups)
 
 
 def rectangle_as_triangles(origin, u, v, nu=1, nv=1, jitter=0.0, seed=0):

@@ -38,7 +38,7 @@ print(json.dumps({
     "parallel_rebuild_kernels": sum(len(k.signatures) for k in (
         broad_phase._pairs_parallel, groups._groups_to_scratch, groups._place_groups, history._transfer_parallel)),
     # the terrain surfaces' listing (typed only where the scene has a surface: the branch is
-    # pruned on the None argument, groups.surfaces_of)
+    # pruned on the None argument, surface.surfaces_of)
     "surface_kernels": sum(len(k.signatures) for k in (surface.surface_pair_groups, surface.surface_near)),
 }))
 """

@@ -18,8 +18,7 @@ from numba import njit, prange
 
 from .arrays import lower_bound
 from .detection import closest_feature
-from .listing import to_body
-from .surface import surface_near
+from .surface import surface_near, surfaces_of
 
 #: the bodies' world poses: pos (nb, 3), world_vertices, world_normals, rot (nb, 3, 3)
 Poses = namedtuple("Poses", ["pos", "world_vertices", "world_normals", "rot"])
@@ -72,18 +71,13 @@ def _support_near(i, j, geo, poses, boxes, skin):
 
 @njit(cache=True, _nrt=False)
 def _support_touches(i, j, geo, poses, boxes, skin, surf):
-    """_support_near, or for a terrain surface j (surf not None: see groups.surfaces_of)
-    surface.surface_near of i's centre."""
-    if surf is None:
+    """_support_near, or for a terrain surface j (surf: surface.surfaces_of)
+    surface.surface_near of i's centre (a surface's frame is the world's: mesh_body)."""
+    if surf is None or geo.body_mesh[j] < 0:
         return _support_near(i, j, geo, poses, boxes, skin)
-    if geo.body_mesh[j] < 0:
-        return _support_near(i, j, geo, poses, boxes, skin)
-    pos, rot = poses.pos, poses.rot
+    pos = poses.pos
     reach = geo.core_radius[i] + geo.radius[i] + geo.radius[j] + skin
-    if rot.shape[0] == 0:           # no rotations given: the surface is unrotated, at the origin
-        return surface_near(pos[i, 0], pos[i, 1], pos[i, 2], j, geo, reach)
-    px, py, pz = to_body(pos[i, 0], pos[i, 1], pos[i, 2], j, pos, rot)
-    return surface_near(px, py, pz, j, geo, reach)
+    return surface_near(pos[i, 0], pos[i, 1], pos[i, 2], j, geo, reach)
 
 
 @njit(cache=True, _nrt=False, inline='always')
@@ -303,7 +297,7 @@ def body_pairs(geo, pos, wv, wn, skin, active, rot=None, parallel=True, boxes=No
         box_c, box_h = shape_boxes(geo) if boxes is None else boxes
     else:
         rot, box_c, box_h = np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros((0, 3))
-    surf = geo.body_mesh if np.any(geo.body_mesh >= 0) else None     # groups.surfaces_of
+    surf = surfaces_of(geo)
     poses = Poses(pos, wv, wn, rot)
     boxes = CoreBoxes(use_boxes, box_c, box_h)
     grid = CellGrid(reach, cells, order, sorted_keys)

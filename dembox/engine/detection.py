@@ -26,6 +26,7 @@ import math
 
 from numba import njit
 
+from ..mesh_body import CONE_TOLERANCE
 from .geometry import closest_on_segment
 
 KIND_NONE = 0
@@ -567,9 +568,6 @@ def surface_material(geo, j, ftype, feat):
     return geo.shape_face_material[geo.shape_vertex_face[feat]]
 
 
-#: the surfaces' cone tests accept a direction up to this sine outside the cone (rounding;
-#: mesh_body.CONE_TOLERANCE)
-CONE_TOLERANCE = 1.0e-9
 
 
 @njit(cache=True, inline="always", _nrt=False)

@@ -15,9 +15,9 @@ from numba import njit, prange
 from ..model import Features
 from .arrays import write_group
 from .detection import SIDE_EDGE_EDGE, SIDE_VERTEX_OF_I, SIDE_VERTEX_OF_J, segment_distance2
-from .listing import box_gap2, boxes_apart, core_box, list_shape_features, to_body
+from .listing import box_gap2, boxes_apart, core_box, list_shape_features, to_local
 from .records import GroupLists
-from .surface import surface_pair_groups
+from .surface import surface_pair_groups, surfaces_of
 
 PAIR_CHUNK = 16
 #: the group fields of the scratch and output rows (records.GroupLists order), and the
@@ -52,17 +52,6 @@ def _vertex_groups(src, dst, k_offset, side, i, j, geo, local, reach, write, g_c
     return g, f
 
 
-@njit(cache=True, _nrt=False, inline='always')
-def _to_local(src, dst, geo, pos, rot, wv, local, slot):
-    """Vertices of body src in body dst's frame, into local[slot]."""
-    v0 = geo.vert_start[src]
-    for v in range(v0, geo.vert_start[src + 1]):
-        x, y, z = to_body(wv[v, 0], wv[v, 1], wv[v, 2], dst, pos, rot)
-        local[slot, v - v0, 0] = x
-        local[slot, v - v0, 1] = y
-        local[slot, v - v0, 2] = z
-
-
 @njit(cache=True, _nrt=False)
 def pair_groups(i, j, geo, st, skin, local, write, g_cap, f_cap, g, f, out_g, out_f):
     """Count (write=False) or write the contact groups of the pair (i, j); returns the new (g, f).
@@ -79,8 +68,8 @@ def pair_groups(i, j, geo, st, skin, local, write, g_cap, f_cap, g, f, out_g, ou
     nvi = geo.vert_start[i + 1] - vi0
     nvj = geo.vert_start[j + 1] - vj0
     nej = geo.edge_start[j + 1] - geo.edge_start[j]
-    _to_local(i, j, geo, pos, rot, wv, local, 0)
-    _to_local(j, i, geo, pos, rot, wv, local, 1)
+    to_local(i, j, geo, pos, rot, wv, local, 0)
+    to_local(j, i, geo, pos, rot, wv, local, 1)
     # the vertices of i against j, then those of j against i (one inlined copy)
     for slot in range(2):
         src, dst, k_offset, side = (i, j, 0, SIDE_VERTEX_OF_I) if slot == 0 else (j, i, nvi, SIDE_VERTEX_OF_J)
@@ -143,9 +132,8 @@ def pair_groups(i, j, geo, st, skin, local, write, g_cap, f_cap, g, f, out_g, ou
 
 @njit(cache=True, _nrt=False)
 def _groups_of_pair(i, j, geo, st, skin, local, write, g_cap, f_cap, g, f, out_g, out_f, surf):
-    """pair_groups, or surface.surface_pair_groups when j is a terrain surface.  surf: None
-    in a scene without surfaces (Numba then compiles no surface code: the branch is pruned
-    on the argument's type), else any array."""
+    """pair_groups, or surface.surface_pair_groups when j is a terrain surface; surf:
+    surface.surfaces_of."""
     if surf is None:
         return pair_groups(i, j, geo, st, skin, local, write, g_cap, f_cap, g, f, out_g, out_f)
     if geo.body_mesh[j] >= 0:
@@ -218,12 +206,6 @@ def _place_groups(geo, st, skin, pair_i, pair_j, local, g_cap_chunk, f_cap_chunk
     for k in prange(overflow.shape[0]):
         _place_chunk(geo, st, skin, pair_i, pair_j, np.int64(k), local[k], g_cap_chunk, f_cap_chunk, overflow, g_off,
                      f_off, sg, sf, out_g, out_f, surf)
-
-
-def surfaces_of(geo):
-    """The `surf` argument of the listing kernels: None in a scene without terrain
-    surfaces (no surface code compiled), else geo.body_mesh."""
-    return geo.body_mesh if np.any(geo.body_mesh >= 0) else None
 
 
 class GroupWorkspace:

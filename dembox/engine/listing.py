@@ -35,6 +35,17 @@ def to_body(px, py, pz, b, pos, rot):
 
 
 @njit(cache=True, _nrt=False, inline='always')
+def to_local(src, dst, geo, pos, rot, wv, local, slot):
+    """Vertices of body src in body dst's frame, into local[slot]."""
+    v0 = geo.vert_start[src]
+    for v in range(v0, geo.vert_start[src + 1]):
+        x, y, z = to_body(wv[v, 0], wv[v, 1], wv[v, 2], dst, pos, rot)
+        local[slot, v - v0, 0] = x
+        local[slot, v - v0, 1] = y
+        local[slot, v - v0, 2] = z
+
+
+@njit(cache=True, _nrt=False, inline='always')
 def box_gap2(x, y, z, lx, ly, lz, hx, hy, hz):
     """Squared distance from a point to a box (0 inside): a lower bound of the distance
     to any convex core that the box bounds."""

@@ -17,16 +17,24 @@ They are written, as every pair's, in increasing key order.
 """
 import math
 
+import numpy as np
 from numba import njit
+
+from ..mesh_body import EDGE_FLAT, GRID_BITS, VERTEX_CORNER
 
 from .arrays import lower_bound, write_group
 from .detection import FEATURE_FACE, SIDE_EDGE_EDGE, SIDE_VERTEX_OF_I, SIDE_VERTEX_OF_J, segment_distance2
-from .listing import box_gap2, boxes_apart, core_box, list_edge, list_shape_features, list_vertex, to_body
+from .listing import box_gap2, boxes_apart, core_box, list_edge, list_shape_features, list_vertex, to_body, \
+    to_local
 
-GRID_BITS = 21                 # as mesh_body.GRID_BITS
 GRID_MAX = (1 << GRID_BITS) - 1
-EDGE_FLAT = 1                  # mesh_body.EDGE_FLAT
-VERTEX_CORNER = 1              # mesh_body.VERTEX_CORNER
+
+
+def surfaces_of(geo):
+    """The `surf` argument of the listing kernels (groups, broad_phase): None in a scene
+    without terrain surfaces (Numba then compiles no surface code: the branch is pruned
+    on the argument's type), else geo.body_mesh."""
+    return geo.body_mesh if np.any(geo.body_mesh >= 0) else None
 
 
 @njit(cache=True, _nrt=False, inline='always')
@@ -171,15 +179,12 @@ def surface_pair_groups(i, j, geo, st, skin, local, write, g_cap, f_cap, g, f, o
     sv0 = geo.shape_vert_start[sj]
     bv = geo.shape_vertices
     # i's vertices in j's frame, and their box
+    to_local(i, j, geo, pos, rot, wv, local, 0)
     blx = bly = blz = math.inf
     bhx = bhy = bhz = -math.inf
     for k in range(nvi):
-        x, y, z = to_body(wv[vi0 + k, 0], wv[vi0 + k, 1], wv[vi0 + k, 2], j, pos, rot)
-        local[0, k, 0] = x
-        local[0, k, 1] = y
-        local[0, k, 2] = z
-        blx, bly, blz = min(blx, x), min(bly, y), min(blz, z)
-        bhx, bhy, bhz = max(bhx, x), max(bhy, y), max(bhz, z)
+        blx, bly, blz = min(blx, local[0, k, 0]), min(bly, local[0, k, 1]), min(blz, local[0, k, 2])
+        bhx, bhy, bhz = max(bhx, local[0, k, 0]), max(bhy, local[0, k, 1]), max(bhz, local[0, k, 2])
     # the vertices of i against j
     for k in range(nvi):
         f0 = f
