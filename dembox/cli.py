@@ -129,7 +129,7 @@ def check(scenario, all_bodies):
             click.echo(f"  [{b}] support {name}: {s.kind}, {mat}, r = {s.radius:g} m (fixed)")
     if sc.fills:
         from .fills import fill_report
-        for line in fill_report(sc, model.fills):
+        for line in fill_report(sc, model.fills, model.shapes):
             click.echo(line)
     click.echo("contact pairs:")
     for a, b in sc.used_pairs():

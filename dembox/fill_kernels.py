@@ -27,11 +27,12 @@ def _rotation(q, R):
 
 
 @njit(cache=True)
-def try_site(site, layer, i, j, cands, grid, centres, rots, half, hg, room, a, b, h, reach, R):
-    """Index of the first candidate orientation (quaternions cands[k]) whose box clears the
-    walls (room: distances to the a-, a+, b-, b+ walls and to the bottom) and the boxes of
-    the bodies already placed at the lattice sites around (grid[layer, i, j] = body index or
-    -1), all boxes of half extents hg; -1 when none does.  R receives the rotation."""
+def try_site(site, layer, i, j, cands, grid, centres, rots, half, hg, halves, room, a, b, h, reach, R):
+    """Index of the first candidate orientation (quaternions cands[k]) whose box (half
+    extents half) clears the walls (room: distances to the a-, a+, b-, b+ walls and to the
+    bottom) and the boxes of the bodies already placed at the lattice sites around
+    (grid[layer, i, j] = body index m or -1), the boxes widened by half the gap: hg for
+    this body, halves[m] for body m; -1 when none does.  R receives the rotation."""
     C = np.empty((3, 3))
     AC = np.empty((3, 3))
     T = np.empty(3)
@@ -59,7 +60,7 @@ def try_site(site, layer, i, j, cands, grid, centres, rots, half, hg, room, a, b
                     m = grid[L_, I_, J_]
                     if m < 0:
                         continue
-                    if _boxes_intersect(site, R, centres[m], rots[m], hg, C, AC, T):
+                    if _boxes_intersect(site, R, hg, centres[m], rots[m], halves[m], C, AC, T):
                         ok = False
                         break
                 if not ok:
@@ -72,11 +73,13 @@ def try_site(site, layer, i, j, cands, grid, centres, rots, half, hg, room, a, b
 
 
 @njit(cache=True)
-def _boxes_intersect(cA, A, cB, B, hh, C, AC, T):
-    """Separating-axis test of two boxes with the same half extents hh (axes as columns);
+def _boxes_intersect(cA, A, hA, cB, B, hB, C, AC, T):
+    """Separating-axis test of two boxes of half extents hA and hB (axes as columns);
     C, AC, T: scratch arrays."""
     d2 = (cB[0] - cA[0]) ** 2 + (cB[1] - cA[1]) ** 2 + (cB[2] - cA[2]) ** 2
-    if d2 > 4.0 * (hh[0] * hh[0] + hh[1] * hh[1] + hh[2] * hh[2]):
+    # |cB - cA| > |hA| + |hB| proves them apart, and (|hA| + |hB|)^2 <= 2 (|hA|^2 + |hB|^2)
+    if d2 > 2.0 * (hA[0] * hA[0] + hA[1] * hA[1] + hA[2] * hA[2] + hB[0] * hB[0] + hB[1] * hB[1]
+                   + hB[2] * hB[2]):
         return False
     for i in range(3):
         T[i] = A[0, i] * (cB[0] - cA[0]) + A[1, i] * (cB[1] - cA[1]) + A[2, i] * (cB[2] - cA[2])
@@ -84,11 +87,11 @@ def _boxes_intersect(cA, A, cB, B, hh, C, AC, T):
             C[i, j] = A[0, i] * B[0, j] + A[1, i] * B[1, j] + A[2, i] * B[2, j]
             AC[i, j] = abs(C[i, j]) + 1e-12
     for i in range(3):
-        if abs(T[i]) > hh[i] + hh[0] * AC[i, 0] + hh[1] * AC[i, 1] + hh[2] * AC[i, 2]:
+        if abs(T[i]) > hA[i] + hB[0] * AC[i, 0] + hB[1] * AC[i, 1] + hB[2] * AC[i, 2]:
             return False
     for j in range(3):
         t = T[0] * C[0, j] + T[1] * C[1, j] + T[2] * C[2, j]
-        if abs(t) > hh[0] * AC[0, j] + hh[1] * AC[1, j] + hh[2] * AC[2, j] + hh[j]:
+        if abs(t) > hA[0] * AC[0, j] + hA[1] * AC[1, j] + hA[2] * AC[2, j] + hB[j]:
             return False
     for i in range(3):
         i1 = (i + 1) % 3
@@ -96,8 +99,8 @@ def _boxes_intersect(cA, A, cB, B, hh, C, AC, T):
         for j in range(3):
             j1 = (j + 1) % 3
             j2 = (j + 2) % 3
-            ra = hh[i1] * AC[i2, j] + hh[i2] * AC[i1, j]
-            rb = hh[j1] * AC[i, j2] + hh[j2] * AC[i, j1]
+            ra = hA[i1] * AC[i2, j] + hA[i2] * AC[i1, j]
+            rb = hB[j1] * AC[i, j2] + hB[j2] * AC[i, j1]
             if abs(T[i2] * C[i1, j] - T[i1] * C[i2, j]) > ra + rb:
                 return False
     return True

@@ -406,16 +406,26 @@ def build_model(scenario, *, allow_unstable_dt: bool | None = None) -> Model:
     placement = place_fills(scenario)
     materials = list(scenario.materials)
     mat_index = {m: k for k, m in enumerate(materials)}
-    shape_cache = {name: shape_from_spec(spec) for name, spec in scenario.shapes.items()}
+    shape_cache = {name: shape_from_spec(spec) for name, spec in scenario.shapes.items()
+                   if getattr(spec, "loaded", True)}
+    derived = dict(placement.shapes)     # bodies with their own shape: jointed blocks, scaled bodies
 
     body_shapes, names, shape_names, mats, pos, quat, vel, angvel = [], [], [], [], [], [], [], []
     masses, inertias = [], []
     for b in placement.bodies:
-        s = shape_cache[b.shape]
+        shape_name = b.shape
+        if b.shape in derived and b.scale == 1.0:
+            s = derived[b.shape]
+        elif b.scale != 1.0:             # a fill's sizes: the shape at the body's own size
+            shape_name = f"{b.shape}@{b.name}"
+            s = shp.scaled_shape(shape_cache[b.shape], b.scale, shape_name)
+            derived[shape_name] = s
+        else:
+            s = shape_cache[b.shape]
         rho = scenario.materials[b.material].density
         body_shapes.append(s)
         names.append(b.name)
-        shape_names.append(b.shape)
+        shape_names.append(shape_name)
         mats.append(mat_index[b.material])
         pos.append(np.asarray(b.position, float))
         q_user = np.asarray(b.orientation, float)
@@ -471,6 +481,7 @@ def build_model(scenario, *, allow_unstable_dt: bool | None = None) -> Model:
     law = build_law(scenario.interactions, mat_index)
 
     shapes_all = dict(shape_cache)
+    shapes_all.update(derived)
     shapes_all.update(support_shapes)
     initial = dict(pos=np.array(pos, float).reshape(nbody, 3), quat=np.array(quat, float).reshape(nbody, 4),
                    vel=np.array(vel, float).reshape(nbody, 3), angvel=np.array(angvel, float).reshape(nbody, 3))

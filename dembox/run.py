@@ -603,7 +603,7 @@ def _initial_fill_attrs(scenario, model) -> dict:
     from .fills import measure_scenario_fill
     out = {}
     for pf in model.fills:
-        m = measure_scenario_fill(scenario, pf)
+        m = measure_scenario_fill(scenario, pf, own=model.shapes)
         out.update(_fill_attr_values(f"fill_{pf.spec.name}_initial", m))
     return out
 

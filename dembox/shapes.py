@@ -37,6 +37,7 @@ __all__ = [
     "sphere_shape",
     "polyhedron_shape",
     "rectangle_shape",
+    "scaled_shape",
     "swept_mass_properties",
     "vertex_solid_angles",
     "quat_normalize",
@@ -909,3 +910,25 @@ def rectangle_shape(name: str, origin, u, v, radius: float) -> Shape:
     V = np.array([-uu - vv, uu - vv, uu + vv, -uu + vv]) * 0.5
     faces = [np.array([0, 1, 2, 3], dtype=np.int64), np.array([3, 2, 1, 0], dtype=np.int64)]
     return _assemble(name, "rectangle", r, V, faces, 0.0, np.zeros(3), _IDENTITY_Q, centre)
+
+
+def scaled_shape(shape: Shape, factor: float, name: str | None = None) -> Shape:
+    """The shape scaled by ``factor`` (> 0) about the origin of its input frame: core vertices,
+    radius and centre of mass times ``factor``, volume times ``factor**3``, inertia per unit
+    density times ``factor**5`` (exact: every piece of the swept body scales alike); same
+    topology, normals and principal axes."""
+    f = float(factor)
+    if not (math.isfinite(f) and f > 0.0):
+        raise ShapeError(f"a positive finite scale factor, found {factor!r}", "scale")
+    if shape.kind in ("rectangle", "surface"):
+        raise ShapeError(f"a free-body shape to scale, found a {shape.kind}", "")
+    return Shape(
+        name=str(shape.name if name is None else name), kind=shape.kind, radius=shape.radius * f,
+        vertices=_frozen(np.asarray(shape.vertices) * f, np.float64).reshape(-1, 3),
+        edges=shape.edges, face_offsets=shape.face_offsets, face_vertices=shape.face_vertices,
+        face_normals=shape.face_normals, edge_faces=shape.edge_faces,
+        volume=shape.volume * f ** 3,
+        inertia_unit=_frozen(np.asarray(shape.inertia_unit) * f ** 5, np.float64),
+        frame_rotation=shape.frame_rotation,
+        frame_offset=_frozen(np.asarray(shape.frame_offset) * f, np.float64),
+    )

@@ -104,9 +104,13 @@ class OrderedLattice(NamedTuple):
     layers: int             # layers they fill
 
 
-def ordered_lattice(fill: FillSpec, container: ContainerSpec, shape, mass: float) -> OrderedLattice:
+def ordered_lattice(fill: FillSpec, container: ContainerSpec, shape, mass: float,
+                    members: "Members | None" = None) -> OrderedLattice:
     """The lattice of an ordered fill and its count (fill.count, or from bulk_volume /
-    bulk_density).  Raises FillError for a fill that does not fit its container."""
+    bulk_density).  Raises FillError for a fill that does not fit its container.
+
+    members: the fill's bodies when they differ (a mixture, sizes): the cells are sized for
+    the largest extent of any of them along each axis (c_in is then shape's)."""
     h, sgn, a, b = stacking(container, fill.bottom)
     L = np.asarray(container.size, float)
     gap = fill.gap
@@ -114,6 +118,9 @@ def ordered_lattice(fill: FillSpec, container: ContainerSpec, shape, mass: float
     lo, hi = outer_box(input_frame_vertices(shape), shape.radius)
     e_in = hi - lo
     c_in = 0.5 * (lo + hi)
+    if members is not None and not members.uniform:
+        blo, bhi = members.boxes("input")
+        e_in = np.max(bhi - blo, axis=0)
     e = np.abs(M) @ e_in                       # extent along the container axes
     counts = {}
     for ax in (a, b):
@@ -168,9 +175,13 @@ class RandomLattice(NamedTuple):
     count: int              # bodies made
 
 
-def random_lattice(fill: FillSpec, container: ContainerSpec, shape, mass: float) -> RandomLattice:
+def random_lattice(fill: FillSpec, container: ContainerSpec, shape, mass: float,
+                   members: "Members | None" = None) -> RandomLattice:
     """The lattice of a random fill and its count (fill.count, or from bulk_volume and
-    bulk_density).  Raises FillError for a pitch that does not fit across the container."""
+    bulk_density).  Raises FillError for a pitch that does not fit across the container.
+
+    members: the fill's bodies when they differ (a mixture, sizes): the pitch is set by the
+    largest of them (half and c_body are then shape's)."""
     h, sgn, a, b = stacking(container, fill.bottom)
     L = np.asarray(container.size, float)
     gap = fill.gap
@@ -178,6 +189,9 @@ def random_lattice(fill: FillSpec, container: ContainerSpec, shape, mass: float)
     half = 0.5 * (hi - lo)
     c_body = 0.5 * (lo + hi)
     diag = 2.0 * float(np.linalg.norm(half))
+    if members is not None and not members.uniform:
+        blo, bhi = members.boxes("body")
+        diag = 2.0 * float(np.max(np.linalg.norm(0.5 * (bhi - blo), axis=1)))
     safe = diag + 2.0 * gap                     # no overlap whatever the orientations
     spacing = fill.spacing if fill.spacing is not None else safe
     count = fill.count if fill.count else count_from_volume(fill, mass)
@@ -194,15 +208,108 @@ def random_lattice(fill: FillSpec, container: ContainerSpec, shape, mass: float)
                          spacing=spacing, n=n, pitch=pitch, per_layer=per_layer, count=count)
 
 
-def lattice(fill: FillSpec, container: ContainerSpec, shape, mass: float):
+def lattice(fill: FillSpec, container: ContainerSpec, shape, mass: float, members=None):
     """ordered_lattice or random_lattice, by the fill's type."""
     if fill.type == "ordered":
-        return ordered_lattice(fill, container, shape, mass)
-    return random_lattice(fill, container, shape, mass)
+        return ordered_lattice(fill, container, shape, mass, members)
+    return random_lattice(fill, container, shape, mass, members)
 
 
-def resolve_count(fill: FillSpec, container: ContainerSpec, shape_spec: ShapeSpec, density: float) -> int:
+# --------------------------------------------------------------------------- members
+class Members(NamedTuple):
+    """The bodies of a fill, drawn before they are placed (a mixture of shapes, sizes).
+
+    Body k is shapes[kind[k]] scaled by scale[k] about the origin of its input frame
+    (dembox.shapes.scaled_shape): the same mass properties as that shape built at that size."""
+    shapes: tuple              # dembox.shapes.Shape of each of fill.shape_names, unscaled
+    kind: np.ndarray           # (count,) int64
+    scale: np.ndarray          # (count,) float64, no unit
+    uniform: bool              # every body is shapes[0] at scale 1
+
+    def boxes(self, frame: str = "body") -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) (count, 3) of every body's outer box, in its principal ("body") or input
+        ("input") frame, m."""
+        per = []
+        for s in self.shapes:
+            v = s.vertices if frame == "body" else input_frame_vertices(s)
+            per.append(outer_box(v, s.radius))
+        lo = np.array([p[0] for p in per])[self.kind] * self.scale[:, None]
+        hi = np.array([p[1] for p in per])[self.kind] * self.scale[:, None]
+        return lo, hi
+
+    def volumes(self) -> np.ndarray:
+        """(count,) m3, the volume of every body."""
+        return np.array([s.volume for s in self.shapes])[self.kind] * self.scale ** 3
+
+
+def equivalent_diameters(shapes) -> np.ndarray:
+    """The volume-equivalent sphere diameter of each shape, m."""
+    return np.array([(6.0 * s.volume / math.pi) ** (1.0 / 3.0) for s in shapes])
+
+
+def count_fractions(fill: FillSpec, shapes) -> np.ndarray:
+    """The fraction of the bodies of each shape (by count): fill.fractions as given (by
+    count), or turned from volume fractions (by the mean volume of a body of each shape: the
+    same for all with a size law of the equivalent diameter, the shape's volume without)."""
+    n = len(shapes)
+    f = np.asarray(fill.fractions if fill.fractions else [1.0 / n] * n, float)
+    if fill.fractions_by == "volume" and fill.sizes is None:
+        f = f / np.array([s.volume for s in shapes])
+    return f / f.sum()
+
+
+def mean_volume(fill: FillSpec, shapes) -> float:
+    """The expected volume of one body of the fill, m3."""
+    if fill.sizes is not None:
+        return math.pi / 6.0 * fill.sizes.mean_cube()
+    return float(np.dot(count_fractions(fill, shapes), [s.volume for s in shapes]))
+
+
+def draw_members(fill: FillSpec, shapes, count: int) -> Members:
+    """The `count` bodies of the fill: the number of each shape by largest remainder of its
+    count fraction (so that the fractions are met within one body), in an order drawn from
+    the fill's seed; each body's size from the fill's size law (its equivalent diameter)."""
+    n = len(shapes)
+    if n == 1 and fill.sizes is None:
+        return Members(tuple(shapes), np.zeros(count, np.int64), np.ones(count), True)
+    rng = np.random.default_rng([fill.seed, 2])           # its own stream: placing draws from seed
+    f = count_fractions(fill, shapes)
+    exact = f * count
+    per = np.floor(exact).astype(np.int64)
+    left = count - int(per.sum())
+    order = np.argsort(-(exact - per), kind="stable")
+    per[order[:left]] += 1
+    kind = rng.permutation(np.repeat(np.arange(n, dtype=np.int64), per))
+    scale = np.ones(count)
+    if fill.sizes is not None:
+        d = fill.sizes.sample(rng, count)
+        scale = d / equivalent_diameters(shapes)[kind]
+    return Members(tuple(shapes), kind, scale, False)
+
+
+def fill_members(fill: FillSpec, container: ContainerSpec, shape_specs, density: float) -> Members:
+    """The fill's bodies, drawn (draw_members) for the count it resolves to: fill.count, the
+    bulk mass over the mean mass of a body, or (an ordered fill of one shape given by
+    bulk_volume alone) as many layers as fill the volume.  Raises FillError for a fill that
+    does not fit its container."""
+    shapes = [shape_of(sp) for sp in shape_specs]
+    mass = density * mean_volume(fill, shapes)
+    if fill.count:
+        count = fill.count
+    elif fill.bulk_density is not None:
+        count = count_from_volume(fill, mass)
+    else:
+        count = None
+    if count is None:
+        count = lattice(fill, container, shapes[0], mass).count
+    members = draw_members(fill, shapes, count)
+    lattice(fill, container, shapes[0], mass, members)        # refuses a fill that does not fit
+    return members
+
+
+def resolve_count(fill: FillSpec, container: ContainerSpec, shape_spec, density: float) -> int:
     """The number of bodies the fill makes (as the placement will make them).  Raises
-    FillError for a fill that does not fit its container."""
-    shape = shape_of(shape_spec)
-    return lattice(fill, container, shape, density * shape.volume).count
+    FillError for a fill that does not fit its container.  shape_spec: the ShapeSpec of
+    each of fill.shape_names (or the one ShapeSpec of a fill of one shape)."""
+    specs = shape_spec if isinstance(shape_spec, (list, tuple)) else [shape_spec]
+    return len(fill_members(fill, container, specs, density).kind)

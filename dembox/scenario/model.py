@@ -14,6 +14,8 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:                      # no import at run time: the terrain readers load lazily
     from dembox.terrain.surface import TerrainSurface
 
+    from .sizes import SizeLaw
+
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 
@@ -68,6 +70,17 @@ class ShapeSpec:
     # type "polyhedron" with its computed core vertices and faces; size keeps the outer size
     bevel_deg: float = 0.0                     # degrees; 0 = plain box
     bevel_faces: int = 0                       # number of tilted faces (1..3), 0 = none
+    # a block read or generated (type = "mesh", "points", "rockable" or "random_rock" in the
+    # file; docs/shapes.md) is handed to the model as type "polyhedron" (or "sphere": a
+    # one-vertex Rockable shape) with its core vertices; source keeps the file's type
+    source: str | None = None                  # "mesh" | "points" | "rockable" | "random_rock"
+    file: str | None = None                    # the file as written in the scenario
+    path: str | None = None                    # that file, resolved (absolute)
+    sha256: str | None = None                  # of the file's bytes
+    loaded: bool = True                        # False: a file shape of a scenario parsed with
+    #                                            load_files=False (vertices None)
+    notes: tuple[str, ...] = field(default=(), compare=False)     # what reading it did (dembox check)
+    warnings: tuple[str, ...] = field(default=(), compare=False)  # e.g. a strongly non-convex scan
 
 
 @dataclass(frozen=True)
@@ -81,6 +94,7 @@ class BodySpec:
     velocity: Vec3 = (0.0, 0.0, 0.0)          # m/s
     angular_velocity: Vec3 = (0.0, 0.0, 0.0)  # rad/s, world frame
     fill: int | None = None   # index in [[fills]] of the fill that made this body (None: [[bodies]])
+    scale: float = 1.0        # size factor of the shape about its centre of mass (a fill's sizes)
 
 
 #: the support types read from a file: a triangulated surface (TerrainSurface)
@@ -190,8 +204,8 @@ class FillSpec:
     are placed when the model is built (dembox.fills.place_fills, Model.bodies)."""
     index: int
     name: str
-    type: str                         # "random" | "ordered"
-    container: str
+    type: str                         # "random" | "ordered" | "jointed"
+    container: str                    # jointed with a region: ""
     shape: str
     material: str
     count: int                        # bodies it makes (resolved from count / bulk_volume / bulk_density)
@@ -205,6 +219,24 @@ class FillSpec:
     flips: bool = False               # ordered: random 180 degree turns about the body axes
     jitter: float = 0.0               # ordered: m, largest random shift of a site across the layers
     first_body: int = 0               # index of its first body among the free bodies (Model.bodies)
+    # a mixture (shape = [...] in the file): shapes[k] with count or volume fractions[k]
+    shapes: tuple[str, ...] = ()      # every shape of the fill (shape is shapes[0]); () = (shape,)
+    fractions: tuple[float, ...] = ()  # one per shape, summing to 1
+    fractions_by: str = "count"       # "count" | "volume"
+    sizes: "SizeLaw | None" = None    # law of the equivalent diameter (dembox.scenario.sizes)
+    # jointed: the region cut by joint sets (dembox.blocks.jointed); its cells are the bodies
+    joints: tuple = ()                # dembox.blocks.jointed.JointSet of each set
+    radius: float = 0.0               # jointed: m, the sweeping radius of every block
+    min_volume: float | None = None   # jointed: m3, cells below are dropped (None: the default)
+    region: "tuple | None" = None     # jointed without a container: (centre, quaternion, size)
+    members: "object | None" = field(default=None, compare=False, repr=False)
+    #                                   the drawn bodies (fill_lattice.Members) or the cut mass
+    #                                   (jointed: dembox.blocks.jointed.JointedMass)
+
+    @property
+    def shape_names(self) -> tuple[str, ...]:
+        """Every shape the fill's bodies are made of (before sizes)."""
+        return self.shapes or ((self.shape,) if self.shape else ())
 
 
 @dataclass(frozen=True)

@@ -55,12 +55,20 @@ SNAPSHOT_FIELDS = ("position", "orientation", "velocity", "angular_velocity", "c
 REQUIRED_SNAPSHOT_FIELDS = ("position", "orientation")
 MATERIAL_KEYS = ("density",)
 INTERACTION_KEYS = ("pair", "kn", "en2", "kt_kn", "mu")
-SHAPE_TYPES = ("box", "polyhedron", "sphere")
+SHAPE_TYPES = ("box", "polyhedron", "sphere", "mesh", "points", "rockable", "random_rock")
 SHAPE_KEYS = {
     "box": ("type", "size", "radius", "bevel_deg", "bevel_faces"),
     "polyhedron": ("type", "vertices", "faces", "radius"),
     "sphere": ("type", "radius"),
+    "mesh": ("type", "file", "radius", "scale", "max_vertices"),
+    "points": ("type", "file", "radius", "scale", "max_vertices"),
+    "rockable": ("type", "file", "name", "scale"),
+    "random_rock": ("type", "size", "vertices", "radius", "seed"),
 }
+#: the shape types read from a file (dembox.blocks): their sha256 enter the canonical hash
+FILE_SHAPE_TYPES = ("mesh", "points", "rockable")
+#: the key the hashed document gets for the sha256 of a file shape's file
+SHAPE_DIGEST_KEY = "file_sha256"
 BODY_KEYS = ("name", "shape", "material", "position", "orientation_deg", "orientation",
              "velocity", "angular_velocity")
 SUPPORT_TYPES = ("rectangle", "box", "mesh", "grid")
@@ -77,10 +85,16 @@ TERRAIN_DIGEST_KEY = "file_sha256"
 STAGE_KEYS = ("name", "duration", "until", "max_duration", "rest_kinetic_energy", "rest_time",
               "gravity", "interactions", "remove", "save_state")
 STAGE_INTERACTION_KEYS = INTERACTION_KEYS
-FILL_TYPES = ("random", "ordered")
+FILL_TYPES = ("random", "ordered", "jointed")
 _FILL_COMMON = ("name", "type", "container", "shape", "material", "count", "bulk_volume",
-                "bulk_density", "bottom", "seed", "gap")
-FILL_KEYS = {"random": _FILL_COMMON + ("spacing",), "ordered": _FILL_COMMON + ("axes", "flips", "jitter")}
+                "bulk_density", "bottom", "seed", "gap", "fractions", "fractions_by", "sizes")
+FILL_KEYS = {"random": _FILL_COMMON + ("spacing",), "ordered": _FILL_COMMON + ("axes", "flips", "jitter"),
+             "jointed": ("name", "type", "container", "region", "material", "joints", "radius", "seed",
+                         "min_volume")}
+SIZE_KEYS = {"lognormal": ("law", "median", "sigma", "min", "max"), "uniform": ("law", "min", "max"),
+             "table": ("law", "diameters", "passing", "by")}
+JOINT_KEYS = ("dip", "dip_direction", "normal", "spacing", "offset", "random_offset", "scatter")
+REGION_KEYS = ("size", "position", "orientation_deg", "orientation")
 #: default threshold of until = "rest": this many joules per free body
 REST_KE_PER_BODY = 1.0e-6
 #: default time the kinetic energy must stay below the threshold, s
@@ -463,7 +477,7 @@ def _box_size(ctx: _Ctx, t: dict, p: str) -> tuple[tuple[float, float, float], f
     return size, r  # type: ignore[return-value]
 
 
-def _parse_shapes(ctx: _Ctx, doc: dict) -> dict[str, ShapeSpec]:
+def _parse_shapes(ctx: _Ctx, doc: dict, load_files: bool = True) -> dict[str, ShapeSpec]:
     t = _table(ctx, _require(ctx, doc, "shapes", "", "a [shapes.<name>] table"),
                "shapes", "a table of [shapes.<name>] tables")
     if not t:
@@ -484,9 +498,70 @@ def _parse_shapes(ctx: _Ctx, doc: dict) -> dict[str, ShapeSpec]:
             r = _positive(ctx, _require(ctx, s, "radius", p, "a positive radius in m"),
                           f"{p}.radius", "a positive radius in m")
             out[name] = ShapeSpec(name=name, type=typ, radius=r)
-        else:
+        elif typ == "polyhedron":
             out[name] = _parse_polyhedron(ctx, name, s, p)
+        else:
+            out[name] = _parse_block(ctx, name, typ, s, p, load_files)
     return out
+
+
+def _parse_block(ctx: _Ctx, name: str, typ: str, s: dict, p: str, load_files: bool) -> ShapeSpec:
+    """A block read from a file or generated (dembox.blocks): a polyhedron (or a sphere) with
+    its core vertices; a file shape of a scenario read with load_files=False is not loaded."""
+    kw: dict[str, Any] = {}
+    file = path = None
+    if typ in FILE_SHAPE_TYPES:
+        what = {"mesh": "a mesh file (.obj, .stl, .ply)", "points": "a point file (.csv, .xyz, .txt, .ply)",
+                "rockable": "a Rockable shape library (.shp)"}[typ] + ", relative to the scenario file"
+        file = _string(ctx, _require(ctx, s, "file", p, what), f"{p}.file", what)
+        path = _resolve(ctx, file)
+        if "scale" in s:
+            kw["scale"] = _positive(ctx, s["scale"], f"{p}.scale", "a positive number (file units -> m)")
+    if typ in ("mesh", "points", "random_rock"):
+        kw["radius"] = _positive(ctx, _require(ctx, s, "radius", p, "a positive radius in m"),
+                                 f"{p}.radius", "a positive radius in m")
+    if typ in ("mesh", "points") and "max_vertices" in s:
+        kw["max_vertices"] = _int_at_least(ctx, s["max_vertices"], f"{p}.max_vertices", 4,
+                                           "an integer >= 4 (core vertices kept)")
+    if typ == "rockable":
+        kw["name"] = _string(ctx, _require(ctx, s, "name", p, "the name of a shape of the library"),
+                             f"{p}.name", "the name of a shape of the library")
+    if typ == "random_rock":
+        what = "an array of 3 positive numbers (outer extents in m, rounding included)"
+        size = _vector(ctx, _require(ctx, s, "size", p, what), f"{p}.size", 3, what)
+        if not all(x > 0 for x in size):
+            raise ctx.err(f"{p}.size", what, _show(s["size"]))
+        kw["size"] = size
+        kw["vertices"] = _int_at_least(ctx, _require(ctx, s, "vertices", p, "an integer >= 4"),
+                                       f"{p}.vertices", 4, "an integer >= 4 (points on the ellipsoid)")
+        kw["seed"] = _int_at_least(ctx, s.get("seed", 0), f"{p}.seed", 0, "an integer >= 0")
+        if kw["radius"] >= 0.5 * min(size):
+            raise ctx.err(f"{p}.radius", f"less than half of the smallest size ({0.5 * min(size)!r} m)",
+                          _show(s["radius"]))
+    if typ in FILE_SHAPE_TYPES and not load_files:
+        return ShapeSpec(name=name, type="polyhedron", radius=float(kw.get("radius", 0.0)), source=typ,
+                         file=file, path=path, loaded=False)
+    from dembox import blocks
+
+    try:
+        if typ == "mesh":
+            b = blocks.mesh_block(path, **kw)
+        elif typ == "points":
+            b = blocks.points_block(path, **kw)
+        elif typ == "rockable":
+            b = blocks.rockable_block(path, **kw)
+        else:
+            b = blocks.random_rock(**kw)
+    except blocks.BlockError as e:
+        raise ctx.err(f"{p}.{e.key}", e.expected, e.found) from None
+    verts = tuple(tuple(float(x) for x in v) for v in b.vertices)
+    common = dict(name=name, radius=float(b.radius), source=typ, file=file, path=path, sha256=b.sha256,
+                  notes=tuple(b.notes), warnings=tuple(b.warnings))
+    if len(verts) == 1:                       # a one-vertex Rockable shape: a sphere
+        return ShapeSpec(type="sphere", **common)
+    faces = None if b.faces is None else tuple(tuple(int(i) for i in f) for f in b.faces)
+    _check_polyhedron_geometry(ctx, name, verts, faces, float(b.radius), p)
+    return ShapeSpec(type="polyhedron", vertices=verts, faces=faces, **common)  # type: ignore[arg-type]
 
 
 def _parse_bevel(ctx: _Ctx, name: str, s: dict, p: str, size, r: float) -> ShapeSpec:
@@ -780,13 +855,23 @@ def _parse_terrain(ctx: _Ctx, t: dict, p: str, i: int, name: str, typ: str, mate
     return dataclasses.replace(spec, surface=surface)
 
 
-def _hashed_document(doc: dict, supports, terrain_sha256=None) -> dict:
+def _hashed_document(doc: dict, supports, terrain_sha256=None, shapes=None) -> dict:
     """The document the canonical hash is taken of: with the sha256 of each terrain support's
-    file(s) (its surface's, or terrain_sha256[name] when the files were not read)."""
+    file(s) (its surface's, or terrain_sha256[name] when the files were not read) and of each
+    file shape's file (terrain_sha256["shapes.<name>"] when the files were not read)."""
     terrain = [s for s in supports if s.type in TERRAIN_TYPES]
+    given = dict(terrain_sha256 or {})
+    filed = [sp for sp in (shapes or {}).values() if sp.source in FILE_SHAPE_TYPES]
+    if filed:
+        doc = dict(doc)
+        table = {k: dict(v) if isinstance(v, dict) else v for k, v in doc["shapes"].items()}
+        for sp in filed:
+            digest = sp.sha256 if sp.loaded else given.get(f"shapes.{sp.name}")
+            if digest is not None:
+                table[sp.name][SHAPE_DIGEST_KEY] = str(digest)
+        doc["shapes"] = table
     if not terrain:
         return doc
-    given = dict(terrain_sha256 or {})
     out = dict(doc)
     items = [dict(x) for x in doc["supports"]]
     for s in terrain:
@@ -840,7 +925,7 @@ def _int_at_least(ctx: _Ctx, v: Any, key: str, low: int, what: str) -> int:
 
 
 def _parse_fills(ctx: _Ctx, doc: dict, sim: Simulation, shapes: dict, materials: dict,
-                 containers: dict, supports, bodies) -> tuple[FillSpec, ...]:
+                 containers: dict, supports, bodies, load_files: bool = True) -> tuple[FillSpec, ...]:
     """The [[fills]] tables, checked, each with its count resolved on its lattice (a fill
     that does not fit its container is refused here); the bodies are placed when the model
     is built (dembox.fills.place_fills)."""
@@ -864,6 +949,12 @@ def _parse_fills(ctx: _Ctx, doc: dict, sim: Simulation, shapes: dict, materials:
             raise ctx.err(f"{p}.name", f"a unique fill name (fills[{fill_names[name]}] is '{name}')",
                           f"'{name}'")
         fill_names[name] = i
+        if typ == "jointed":
+            spec = _parse_jointed(ctx, t, p, i, name, sim, materials, containers, first, load_files)
+            _claim_names(ctx, p, name, spec.count, taken)
+            out.append(spec)
+            first += spec.count
+            continue
         cname = _string(ctx, _require(ctx, t, "container", p, "the name of a container"),
                         f"{p}.container", "the name of a container")
         if cname not in containers:
@@ -873,9 +964,9 @@ def _parse_fills(ctx: _Ctx, doc: dict, sim: Simulation, shapes: dict, materials:
             raise ctx.err(f"{p}.container", "the name of a container (a [[supports]] box with "
                           f"walls): {listed}{hint}", f"'{cname}'")
         container = containers[cname]
-        shape = _string(ctx, _require(ctx, t, "shape", p, "a shape name"), f"{p}.shape", "a shape name")
-        if shape not in shapes:
-            raise ctx.err(f"{p}.shape", _known("shape", shape, shapes), f"'{shape}'")
+        names, fractions, fractions_by = _fill_shapes(ctx, t, p, shapes)
+        shape = names[0]
+        sizes = _parse_sizes(ctx, t["sizes"], f"{p}.sizes") if "sizes" in t else None
         material = _string(ctx, _require(ctx, t, "material", p, "a material name"),
                            f"{p}.material", "a material name")
         if material not in materials:
@@ -912,7 +1003,8 @@ def _parse_fills(ctx: _Ctx, doc: dict, sim: Simulation, shapes: dict, materials:
         if "seed" in t:
             seed = _int_at_least(ctx, t["seed"], f"{p}.seed", 0, "an integer >= 0")
         gap = (_non_negative(ctx, t["gap"], f"{p}.gap", "a clearance >= 0 in m") if "gap" in t
-               else fill_lattice.default_gap(shapes[shape]))
+               else min((fill_lattice.default_gap(shapes[n_]) for n_ in names if shapes[n_].loaded),
+                        default=0.0))
         spacing = None
         if "spacing" in t:
             spacing = _positive(ctx, t["spacing"], f"{p}.spacing", "a positive lattice pitch in m")
@@ -932,23 +1024,215 @@ def _parse_fills(ctx: _Ctx, doc: dict, sim: Simulation, shapes: dict, materials:
         jitter = 0.0
         if "jitter" in t:
             jitter = _non_negative(ctx, t["jitter"], f"{p}.jitter", "a shift >= 0 in m")
+        mixed = len(names) > 1 or sizes is not None
+        if mixed and typ == "ordered" and count is None and rho is None:
+            raise ctx.err(f"{p}.bulk_density", "count, or bulk_volume with bulk_density, for an ordered "
+                          "fill of several shapes or sizes (its layers depend on the bodies drawn)", MISSING)
         spec = FillSpec(index=i, name=name, type=typ, container=cname, shape=shape, material=material,
                         count=count or 0, bulk_volume=vol, bulk_density=rho, bottom=bottom, seed=seed,
-                        gap=gap, spacing=spacing, axes=axes, flips=flips, jitter=jitter)  # type: ignore[arg-type]
-        try:
-            n = fill_lattice.resolve_count(spec, container, shapes[shape], materials[material].density)
-        except fill_lattice.FillError as e:
-            raise ctx.err(f"{p}.{e.key}", e.expected, e.found) from None
-        spec = dataclasses.replace(spec, count=n, first_body=first)
-        body_names = [f"{name}[{k}]" for k in range(n)]          # as dembox.fills names them
-        for b in body_names:
-            if b in taken:
-                raise ctx.err(f"{p}.name", f"a fill name whose body names are free ('{b}' is "
-                              "already used)", f"'{name}'")
-        taken.update(body_names)
+                        gap=gap, spacing=spacing, axes=axes, flips=flips, jitter=jitter,  # type: ignore[arg-type]
+                        shapes=names, fractions=fractions, fractions_by=fractions_by, sizes=sizes)
+        if all(shapes[n_].loaded for n_ in names):
+            try:
+                members = fill_lattice.fill_members(spec, container, [shapes[n_] for n_ in names],
+                                                    materials[material].density)
+            except fill_lattice.FillError as e:
+                raise ctx.err(f"{p}.{e.key}", e.expected, e.found) from None
+            n = len(members.kind)
+        else:                     # a stored scenario read without its shape files: as given
+            members, n = None, count or 0
+        spec = dataclasses.replace(spec, count=n, first_body=first, members=members)
+        _claim_names(ctx, p, name, n, taken)
         out.append(spec)
         first += n
     return tuple(out)
+
+
+def _claim_names(ctx: _Ctx, p: str, name: str, n: int, taken: set) -> None:
+    body_names = [f"{name}[{k}]" for k in range(n)]          # as dembox.fills names them
+    for b in body_names:
+        if b in taken:
+            raise ctx.err(f"{p}.name", f"a fill name whose body names are free ('{b}' is "
+                          "already used)", f"'{name}'")
+    taken.update(body_names)
+
+
+def _fill_shapes(ctx: _Ctx, t: dict, p: str, shapes: dict):
+    """(shape names, fractions, fractions_by) of a random or ordered fill: one shape, or a
+    mixture (shape = [...], with fractions by count or by volume)."""
+    raw = _require(ctx, t, "shape", p, "a shape name, or an array of shape names (a mixture)")
+    if isinstance(raw, list):
+        if not raw:
+            raise ctx.err(f"{p}.shape", "a shape name, or a non-empty array of shape names", "[]")
+        names = []
+        for k, x in enumerate(raw):
+            nm = _string(ctx, x, f"{p}.shape[{k}]", "a shape name")
+            if nm not in shapes:
+                raise ctx.err(f"{p}.shape[{k}]", _known("shape", nm, shapes), f"'{nm}'")
+            if nm in names:
+                raise ctx.err(f"{p}.shape[{k}]", "each shape once", f"'{nm}' twice")
+            names.append(nm)
+    else:
+        nm = _string(ctx, raw, f"{p}.shape", "a shape name")
+        if nm not in shapes:
+            raise ctx.err(f"{p}.shape", _known("shape", nm, shapes), f"'{nm}'")
+        names = [nm]
+    fractions: tuple[float, ...] = ()
+    if "fractions" in t:
+        what = f"an array of {len(names)} numbers >= 0 (one per shape of the fill) with a positive sum"
+        fr = t["fractions"]
+        if not isinstance(fr, list) or len(fr) != len(names) or not all(_is_number(x) for x in fr):
+            raise ctx.err(f"{p}.fractions", what, _describe(fr))
+        vals = [float(x) for x in fr]
+        if any(not math.isfinite(x) or x < 0 for x in vals) or not sum(vals) > 0:
+            raise ctx.err(f"{p}.fractions", what, _show(fr))
+        total = sum(vals)
+        fractions = tuple(x / total for x in vals)
+    elif len(names) > 1:
+        fractions = tuple(1.0 / len(names) for _ in names)
+    by = "count"
+    if "fractions_by" in t:
+        by = t["fractions_by"]
+        if by not in ("count", "volume"):
+            raise ctx.err(f"{p}.fractions_by", '"count" or "volume"', _describe(by))
+    return tuple(names), fractions, by
+
+
+def _parse_sizes(ctx: _Ctx, raw: Any, p: str):
+    """The size law of a fill (dembox.scenario.sizes.SizeLaw)."""
+    from .sizes import LAWS, SizeLaw
+
+    t = _table(ctx, raw, p, 'a table: law = "lognormal" (median, sigma), "uniform" (min, max) or '
+               '"table" (diameters, passing)')
+    law = _type_of_key(ctx, t, p, "law", LAWS)
+    _check_keys(ctx, t, SIZE_KEYS[law], p)
+    pos = "a positive equivalent diameter in m"
+    lo = _positive(ctx, t["min"], f"{p}.min", pos) if "min" in t else None
+    hi = _positive(ctx, t["max"], f"{p}.max", pos) if "max" in t else None
+    if lo is not None and hi is not None and not hi > lo:
+        raise ctx.err(f"{p}.max", f"more than min ({lo!r} m)", _show(t["max"]))
+    if law == "lognormal":
+        med = _positive(ctx, _require(ctx, t, "median", p, pos), f"{p}.median", pos)
+        sig = _positive(ctx, _require(ctx, t, "sigma", p, "a positive standard deviation of ln d"),
+                        f"{p}.sigma", "a positive standard deviation of ln d (no unit)")
+        if (lo is not None and lo >= med * math.exp(6 * sig)) or (hi is not None and hi <= med * math.exp(-6 * sig)):
+            raise ctx.err(f"{p}.min" if lo is not None and lo >= med else f"{p}.max",
+                          "truncation bounds that keep part of the law (within 6 sigma of the median)",
+                          _show(t.get("min", t.get("max"))))
+        return SizeLaw("lognormal", median=med, sigma=sig, min=lo, max=hi)
+    if law == "uniform":
+        if lo is None or hi is None:
+            raise ctx.err(f"{p}.{'min' if lo is None else 'max'}", pos, MISSING)
+        return SizeLaw("uniform", min=lo, max=hi)
+    dexp = "an array of at least 2 increasing positive diameters in m"
+    d = _require(ctx, t, "diameters", p, dexp)
+    if (not isinstance(d, list) or len(d) < 2 or not all(_is_number(x) and x > 0 for x in d)
+            or any(not b > a for a, b in zip(d, d[1:]))):
+        raise ctx.err(f"{p}.diameters", dexp, _show(d))
+    pexp = (f"an array of {len(d)} fractions passing, non-decreasing from 0 (at the first diameter) "
+            "to 1 (at the last)")
+    P = _require(ctx, t, "passing", p, pexp)
+    if (not isinstance(P, list) or len(P) != len(d) or not all(_is_number(x) for x in P)
+            or P[0] != 0 or P[-1] != 1 or any(b < a for a, b in zip(P, P[1:]))):
+        raise ctx.err(f"{p}.passing", pexp, _show(P))
+    by = t.get("by", "mass")
+    if by not in ("mass", "count"):
+        raise ctx.err(f"{p}.by", '"mass" (a grading curve) or "count"', _describe(by))
+    return SizeLaw("table", diameters=tuple(float(x) for x in d), passing=tuple(float(x) for x in P), by=by)
+
+
+def _type_of_key(ctx: _Ctx, t: dict, p: str, key: str, types: tuple[str, ...]) -> str:
+    expected = "one of " + ", ".join(f'"{x}"' for x in types)
+    v = _require(ctx, t, key, p, expected)
+    if not isinstance(v, str) or v not in types:
+        close = difflib.get_close_matches(v, types, n=1) if isinstance(v, str) else []
+        hint = f" (did you mean '{close[0]}'?)" if close else ""
+        raise ctx.err(f"{p}.{key}", expected + hint, _describe(v))
+    return v
+
+
+def _parse_jointed(ctx: _Ctx, t: dict, p: str, i: int, name: str, sim: Simulation, materials: dict,
+                   containers: dict, first: int, load_files: bool) -> FillSpec:
+    """A fill of type "jointed": a container's inner volume (or a region box) cut by joint
+    sets into blocks (dembox.blocks.jointed); the cells are cut here (they give the count)."""
+    from dembox.blocks import jointed as jt
+
+    material = _string(ctx, _require(ctx, t, "material", p, "a material name"), f"{p}.material",
+                       "a material name")
+    if material not in materials:
+        raise ctx.err(f"{p}.material", _known("material", material, materials), f"'{material}'")
+    if ("container" in t) == ("region" in t):
+        raise ctx.err(f"{p}.container", "either container (the name of a container) or region (a box: "
+                      "size, position, orientation), not both", "both" if "container" in t else MISSING)
+    cname, region = "", None
+    if "container" in t:
+        cname = _string(ctx, t["container"], f"{p}.container", "the name of a container")
+        if cname not in containers:
+            listed = ", ".join(f"'{c}'" for c in containers) or "none defined"
+            raise ctx.err(f"{p}.container", f"the name of a container: {listed}", f"'{cname}'")
+        c = containers[cname]
+        centre, quat, size = c.position, c.orientation, c.size
+    else:
+        rt = _table(ctx, t["region"], f"{p}.region", "a table: size, position, orientation_deg")
+        _check_keys(ctx, rt, REGION_KEYS, f"{p}.region")
+        what = "an array of 3 positive numbers (m)"
+        size = _vector(ctx, _require(ctx, rt, "size", f"{p}.region", what), f"{p}.region.size", 3, what)
+        if not all(x > 0 for x in size):
+            raise ctx.err(f"{p}.region.size", what, _show(rt["size"]))
+        centre = _vector(ctx, _require(ctx, rt, "position", f"{p}.region", "an array of 3 numbers (m)"),
+                         f"{p}.region.position", 3, "an array of 3 finite numbers (m): the region's centre")
+        quat = _orientation(ctx, rt, f"{p}.region")
+        region = (centre, quat, size)
+    r = _positive(ctx, _require(ctx, t, "radius", p, "a positive radius in m"), f"{p}.radius",
+                  "a positive radius in m (the sweeping radius of every block)")
+    seed = _int_at_least(ctx, t.get("seed", sim.seed), f"{p}.seed", 0, "an integer >= 0")
+    min_volume = (_positive(ctx, t["min_volume"], f"{p}.min_volume", "a positive volume in m3")
+                  if "min_volume" in t else None)
+    raw = _require(ctx, t, "joints", p, "an array of joint-set tables (dip, dip_direction, spacing)")
+    items = _array_of_tables(ctx, raw, f"{p}.joints")
+    if not items:
+        raise ctx.err(f"{p}.joints", "at least one joint set", "none")
+    sets = []
+    for k, jt_ in enumerate(items):
+        q = f"{p}.joints[{k}]"
+        _check_keys(ctx, jt_, JOINT_KEYS, q)
+        spacing = _positive(ctx, _require(ctx, jt_, "spacing", q, "a positive spacing in m"), f"{q}.spacing",
+                            "a positive spacing in m")
+        dip = ddir = normal = None
+        if "normal" in jt_:
+            if "dip" in jt_ or "dip_direction" in jt_:
+                raise ctx.err(f"{q}.normal", "normal, or dip with dip_direction, not both", _show(jt_["normal"]))
+            normal = _vector(ctx, jt_["normal"], f"{q}.normal", 3, "an array of 3 numbers (world frame)")
+        else:
+            dip = _number(ctx, _require(ctx, jt_, "dip", q, "a dip in degrees, 0 to 90"), f"{q}.dip",
+                          "a dip in degrees, 0 to 90")
+            ddir = _number(ctx, _require(ctx, jt_, "dip_direction", q,
+                                         "a dip direction in degrees clockwise from north, 0 to 360"),
+                           f"{q}.dip_direction", "a dip direction in degrees clockwise from north, 0 to 360")
+        offset = _number(ctx, jt_.get("offset", 0.0), f"{q}.offset", "a distance in m")
+        rnd = jt_.get("random_offset", False)
+        if not isinstance(rnd, bool):
+            raise ctx.err(f"{q}.random_offset", "true or false", _describe(rnd))
+        scatter = _non_negative(ctx, jt_.get("scatter", 0.0), f"{q}.scatter", "a fraction in [0, 0.5)")
+        sets.append(jt.JointSet(spacing=spacing, dip_deg=dip, dip_direction_deg=ddir, normal=normal,
+                                offset=offset, random_offset=rnd, scatter=scatter))
+    from dembox.shapes import quat_to_matrix
+    import numpy as np
+
+    rot = quat_to_matrix(np.asarray(quat, float))
+    try:
+        jt.validate_sets(sets, size, rot)
+        mass = jt.cut_region(np.asarray(centre, float), rot, np.asarray(size, float), sets, seed,
+                             radius=r, min_volume=min_volume)
+    except jt.JointError as e:
+        raise ctx.err(f"{p}.{e.key}", e.expected, e.found) from None
+    if not mass.cells:
+        raise ctx.err(f"{p}.joints", "joint sets that leave at least one block with a core "
+                      f"(radius {r!r} m)", f"none of the {mass.dropped} cells")
+    return FillSpec(index=i, name=name, type="jointed", container=cname, shape="", material=material,
+                    count=len(mass.cells), bulk_volume=None, bulk_density=None, bottom="base", seed=seed,
+                    gap=0.0, first_body=first, joints=tuple(sets), radius=r, min_volume=min_volume,
+                    region=region, members=mass)
 
 
 # --------------------------------------------------------------------------- stages
@@ -1239,10 +1523,10 @@ def parse_scenario(text: str, source: str = "<string>", load_files: bool = True,
     output = _parse_output(ctx, doc, simulation.dt)
     materials = _parse_materials(ctx, doc)
     interactions = _parse_interactions(ctx, doc, materials)
-    shapes = _parse_shapes(ctx, doc)
+    shapes = _parse_shapes(ctx, doc, load_files)
     bodies = _parse_bodies(ctx, doc, shapes, materials)
     supports, containers = _parse_supports(ctx, doc, materials, bodies, load_files)
-    fills = _parse_fills(ctx, doc, simulation, shapes, materials, containers, supports, bodies)
+    fills = _parse_fills(ctx, doc, simulation, shapes, materials, containers, supports, bodies, load_files)
     nfree = len(bodies) + sum(f.count for f in fills)
     if not nfree:
         raise ctx.err("fills", "at least one body ([[bodies]] or a fill)", "none")
@@ -1262,7 +1546,7 @@ def parse_scenario(text: str, source: str = "<string>", load_files: bool = True,
         format=fmt, title=title, simulation=simulation, output=output, materials=materials,
         interactions=interactions, shapes=shapes, bodies=bodies, supports=supports,
         text=text, source=source,
-        canonical_hash=canonical_hash(_hashed_document(doc, supports, terrain_sha256)),
+        canonical_hash=canonical_hash(_hashed_document(doc, supports, terrain_sha256, shapes)),
         stages=stages, fills=fills, containers=containers, analysis=analysis, files_loaded=load_files,
     )
 
