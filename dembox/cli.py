@@ -118,7 +118,7 @@ def check(scenario, all_bodies):
                 f = sc.fills[fill]
                 if k == _FILL_BODIES_SHOWN and f.count > _FILL_BODIES_SHOWN:
                     click.echo(f"  ... and {f.count - _FILL_BODIES_SHOWN} more bodies of fill '{f.name}' "
-                               f"(same shape and material; --all-bodies lists them)")
+                               f"(same material{'' if len(f.shape_names) == 1 and f.sizes is None and f.type != 'jointed' else ', shapes of their own'}; --all-bodies lists them)")
                 if k >= _FILL_BODIES_SHOWN:
                     continue
             inertia = ", ".join(f"{x:.4g}" for x in geo.inertia[b])
@@ -146,7 +146,7 @@ def check(scenario, all_bodies):
     longest = "at most " if sc.stages else ""
     click.echo(f"duration: {longest}{sc.simulation.duration:g} s = {longest}{steps} steps; snapshots every "
                f"{sc.output.snapshot_every:g} s, checkpoints every {sc.output.checkpoint_every:g} s -> {sc.output.file}")
-    from .overlaps import SHALLOW_REPORT, intersection_message, shallow_message
+    from .overlaps import SHALLOW_REPORT, TOUCH_RATIO, intersection_message, shallow_message
     from .run import start_overlaps
     rep = start_overlaps(sc, model)
     if rep.intersecting:
@@ -157,7 +157,9 @@ def check(scenario, all_bodies):
         click.echo(f"initial overlaps: {rep.shallow_count} contact point(s), the largest {rep.shallow_max:.3g} m "
                    f"({100 * rep.shallow_max_ratio:.2g} % of r_i + r_j)")
     else:
-        click.echo("initial overlaps: none")
+        touch = (f" ({rep.touching_count} contact point(s) touch: overlap at most "
+                 f"{TOUCH_RATIO:g} of r_i + r_j)" if rep.touching_count else "")
+        click.echo("initial overlaps: none" + touch)
 
 
 @main.command()

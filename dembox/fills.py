@@ -430,19 +430,28 @@ def _mixture_lines(scenario, f: FillSpec, pf: PlacedFill, own) -> list[str]:
     return out
 
 
+def _joint_text(js) -> str:
+    how = (f"dip {js.dip_deg:g} towards {js.dip_direction_deg:g}" if js.normal is None
+           else "normal [" + ", ".join(f"{x:g}" for x in js.normal) + "]")
+    extra = "".join([f", offset {js.offset:g} m" if js.offset else "",
+                     ", random offset" if js.random_offset else "",
+                     f", scatter {js.scatter:g}" if js.scatter else ""])
+    return f"{how}, {js.spacing:g} m apart{extra}"
+
+
 def _jointed_lines(scenario, f: FillSpec, m: dict, pf: PlacedFill, own) -> list[str]:
     jm = f.members
     where = f"container '{f.container}'" if f.container else "its region"
     shapes = body_shapes_of(scenario, pf.bodies, own)
     nv = np.array([s.nv for s in shapes])
     vols = np.array([s.volume for s in shapes])
-    sets = ", ".join(f"{js.describe() if hasattr(js, 'describe') else js}" for js in f.joints)
+    sets = "; ".join(_joint_text(js) for js in f.joints)
     lines = [f"fill '{f.name}': jointed, {f.count} blocks ({f.material}) cut from {where} "
              f"({jm.region_volume:.6g} m3) by {len(f.joints)} joint sets: {sets}",
              f"  joints crossing the region per set: {', '.join(str(n) for n in jm.planes_per_set)}; "
              f"blocks of {nv.min()} to {nv.max()} core vertices, volumes {vols.min():.4g} to {vols.max():.4g} m3 "
              f"(median {np.median(vols):.4g}), radius {f.radius:g} m",
-             f"  dropped {jm.dropped} slivers ({jm.dropped_volume / jm.region_volume:.3%} of the region's volume); "
+             f"  dropped {jm.dropped} slivers (below {jm.min_volume:.3g} m3 or no core) ({jm.dropped_volume / jm.region_volume:.3%} of the region's volume); "
              f"mass {m['mass']:.6g} kg, solid volume {m['solid_volume']:.6g} m3 (rounded edges), "
              f"bulk density {m['bulk_density']:.6g} kg/m3 over the region"]
     return lines

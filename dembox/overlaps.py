@@ -31,6 +31,9 @@ from .mesh_body import GRID_BITS
 CORE_TOLERANCE = 1.0e-10
 #: shallow overlaps above this fraction of r_i + r_j are reported
 SHALLOW_REPORT = 0.01
+#: contact points overlapping by at most this fraction of r_i + r_j touch (rounding of the
+#: coordinates of shells that meet exactly, as a jointed fill's blocks do): not overlaps
+TOUCH_RATIO = 1.0e-9
 
 
 @dataclass
@@ -43,6 +46,8 @@ class OverlapReport:
     shallow_max_ratio: float = 0.0      # largest h / (r_i + r_j)
     shallow_pair: tuple = (-1, -1)
     shallow_energy: float = 0.0         # J, en2 kn h^2 / 2 summed
+    #: contact points that touch (overlap at most TOUCH_RATIO of r_i + r_j): not counted above
+    touching_count: int = 0
 
 
 def _axes(geo, wv, wn, b):
@@ -154,6 +159,11 @@ def initial_overlaps(sim) -> OverlapReport:
     c = sim.contacts()
     if len(c["overlap"]):
         rsum = geo.radius[c["body_i"]] + geo.radius[c["body_j"]]
+        touch = c["overlap"] <= TOUCH_RATIO * rsum
+        rep.touching_count = int(np.count_nonzero(touch))
+        c = {k: np.asarray(v)[~touch] for k, v in c.items()}
+        rsum = rsum[~touch]
+    if len(c["overlap"]):
         ratio = c["overlap"] / rsum
         k = int(np.argmax(ratio))
         mi = geo.material[c["body_i"]]
