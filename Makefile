@@ -4,7 +4,8 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
 .PHONY: demo test install clean clean-packings paper-random paper-ordered paper-bevel small-random small-ordered small-bevel \
-	paper-calibration calibration-support sweep-small-seeds terrain-demo paper-random-mesh small-random-mesh
+	paper-calibration calibration-support sweep-small-seeds terrain-demo paper-random-mesh small-random-mesh \
+	small-rocks jointed-slope
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -74,6 +75,20 @@ paper-random-mesh: $(STAMP)
 small-random-mesh: $(STAMP)
 	$(call RUN_RESUMABLE,scenarios/small_random_mesh.toml,small_random_mesh.h5)
 	$(call ANALYSE,small_random_mesh.h5,small_random_mesh,small_*,small)
+
+# Real blocks (docs/shapes.md): the small random pour with a mixture of three random rocks of
+# log-normal sizes instead of bricks; a jointed rock mass (three joint sets cutting the paper's
+# release box) released down the paper's slope.  Each resumable, then analysed, with a ParaView
+# time series of the blocks as they are (rounded hulls) in analysis/<case>_vtk/.
+small-rocks: $(STAMP)
+	$(call RUN_RESUMABLE,scenarios/small_rocks.toml,small_rocks.h5)
+	$(call ANALYSE,small_rocks.h5,small_rocks,small_rocks,small_rocks)
+	$(BIN)/dembox export small_rocks.h5 --vtk analysis/small_rocks_vtk --every 10 --quiet
+
+jointed-slope: $(STAMP)
+	$(call RUN_RESUMABLE,scenarios/jointed_slope.toml,jointed_slope.h5)
+	$(call ANALYSE,jointed_slope.h5,jointed_slope,jointed_slope,jointed_slope)
+	$(BIN)/dembox export jointed_slope.h5 --vtk analysis/jointed_slope_vtk --every 10 --quiet
 
 # The valley example (docs/terrain.md): 300 rock blocks down a 35 degree gully onto its fan, on the
 # raster of scenarios/terrain/ (scripts/make_valley.py writes it); resumable; then the deposit's metrics,

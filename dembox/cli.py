@@ -127,6 +127,9 @@ def check(scenario, all_bodies):
                        f"principal inertia [{inertia}] kg m2")
         else:
             click.echo(f"  [{b}] support {name}: {s.kind}, {mat}, r = {s.radius:g} m (fixed)")
+    from .blocks.report import shape_report
+    for line in shape_report(sc, model):
+        click.echo(line)
     if sc.fills:
         from .fills import fill_report
         for line in fill_report(sc, model.fills, model.shapes):

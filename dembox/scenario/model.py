@@ -285,6 +285,9 @@ class Scenario:
     analysis: AnalysisSpec = field(default_factory=AnalysisSpec)
 
     files_loaded: bool = True                 # False: parsed with load_files=False (no terrain surface)
+    #: shapes whose `file` is a glob: the group name -> its member shapes ("<name>/<file stem>"),
+    #: which are in `shapes`; a fill naming the group takes all its members, in equal shares
+    shape_groups: dict = field(default_factory=dict)
 
     @property
     def terrain_supports(self) -> tuple[SupportSpec, ...]:

@@ -106,7 +106,10 @@ _BARE = re.compile(r"^[A-Za-z0-9_-]+$")
 
 # --------------------------------------------------------------------------- helpers
 class _Ctx:
+    shape_groups: dict
+
     def __init__(self, source: str):
+        self.shape_groups = {}
         self.source = source
 
     def err(self, key: str, expected: str, found: str) -> ScenarioError:
@@ -478,10 +481,9 @@ def _box_size(ctx: _Ctx, t: dict, p: str) -> tuple[tuple[float, float, float], f
 
 
 def _parse_shapes(ctx: _Ctx, doc: dict, load_files: bool = True) -> dict[str, ShapeSpec]:
-    t = _table(ctx, _require(ctx, doc, "shapes", "", "a [shapes.<name>] table"),
-               "shapes", "a table of [shapes.<name>] tables")
-    if not t:
-        raise ctx.err("shapes", "at least one [shapes.<name>] table", "none")
+    # optional: a scene of jointed fills only needs none (a body or fill naming a shape that
+    # is not defined is refused there, with the names defined)
+    t = _table(ctx, doc.get("shapes", {}), "shapes", "a table of [shapes.<name>] tables")
     out = {}
     for name, s in t.items():
         p = _join("shapes", name)
@@ -500,8 +502,46 @@ def _parse_shapes(ctx: _Ctx, doc: dict, load_files: bool = True) -> dict[str, Sh
             out[name] = ShapeSpec(name=name, type=typ, radius=r)
         elif typ == "polyhedron":
             out[name] = _parse_polyhedron(ctx, name, s, p)
+        elif typ in ("mesh", "points") and isinstance(s.get("file"), str) and _is_glob(s["file"]):
+            members = _glob_members(ctx, name, typ, s, p, load_files)
+            if not members:                 # a stored scenario read where its files are not
+                out[name] = ShapeSpec(name=name, type="polyhedron", radius=0.0, source=typ,
+                                      file=s["file"], path=_resolve(ctx, s["file"]), loaded=False)
+                continue
+            ctx.shape_groups[name] = tuple(members)
+            for member, file in members.items():
+                out[member] = _parse_block(ctx, member, typ, dict(s, file=file), p, load_files)
         else:
             out[name] = _parse_block(ctx, name, typ, s, p, load_files)
+    return out
+
+
+def _is_glob(file: str) -> bool:
+    return any(ch in file for ch in "*?[")
+
+
+def _glob_members(ctx: _Ctx, name: str, typ: str, s: dict, p: str, load_files: bool = True) -> dict[str, str]:
+    """{member shape name "<name>/<stem>": file as written} of a shape whose file is a glob
+    (a folder of scans), sorted by file name; refused when it matches no file."""
+    import glob
+
+    pattern = s["file"]
+    base = _base_dir(ctx.source)
+    found = sorted(glob.glob(os.path.join(base, os.path.expanduser(pattern))))
+    found = [f for f in found if os.path.isfile(f)]
+    if not found and not load_files:
+        return {}
+    if not found:
+        raise ctx.err(f"{p}.file", "a file, or a pattern matching at least one file, relative to the "
+                      "scenario file", f"'{pattern}' matches no file in {base}")
+    out: dict[str, str] = {}
+    for f in found:
+        stem = os.path.splitext(os.path.basename(f))[0]
+        member = f"{name}/{stem}"
+        if member in out:
+            raise ctx.err(f"{p}.file", "files of distinct names (their stems name the shapes)",
+                          f"two files named '{stem}'")
+        out[member] = os.path.relpath(f, base)
     return out
 
 
@@ -667,6 +707,10 @@ def _parse_bodies(ctx: _Ctx, doc: dict, shapes: dict, materials: dict) -> tuple[
             name = f"body{i}"
         shape = _string(ctx, _require(ctx, t, "shape", p, "a shape name"), f"{p}.shape",
                         "a shape name")
+        if shape in ctx.shape_groups:
+            members = ctx.shape_groups[shape]
+            raise ctx.err(f"{p}.shape", f"one shape (a body takes one; '{shape}' is a group of "
+                          f"{len(members)} files: '{members[0]}', ...; a fill takes a group)", f"'{shape}'")
         if shape not in shapes:
             raise ctx.err(f"{p}.shape", _known("shape", shape, shapes), f"'{shape}'")
         material = _string(ctx, _require(ctx, t, "material", p, "a material name"),
@@ -867,8 +911,13 @@ def _hashed_document(doc: dict, supports, terrain_sha256=None, shapes=None) -> d
         table = {k: dict(v) if isinstance(v, dict) else v for k, v in doc["shapes"].items()}
         for sp in filed:
             digest = sp.sha256 if sp.loaded else given.get(f"shapes.{sp.name}")
-            if digest is not None:
+            if digest is None:
+                continue
+            if sp.name in table:
                 table[sp.name][SHAPE_DIGEST_KEY] = str(digest)
+            else:                             # a member of a group (a glob): one digest per file
+                group, _, member = sp.name.partition("/")
+                table[group].setdefault(SHAPE_DIGEST_KEY, {})[member] = str(digest)
         doc["shapes"] = table
     if not terrain:
         return doc
@@ -1061,35 +1110,43 @@ def _fill_shapes(ctx: _Ctx, t: dict, p: str, shapes: dict):
     """(shape names, fractions, fractions_by) of a random or ordered fill: one shape, or a
     mixture (shape = [...], with fractions by count or by volume)."""
     raw = _require(ctx, t, "shape", p, "a shape name, or an array of shape names (a mixture)")
-    if isinstance(raw, list):
-        if not raw:
-            raise ctx.err(f"{p}.shape", "a shape name, or a non-empty array of shape names", "[]")
-        names = []
-        for k, x in enumerate(raw):
-            nm = _string(ctx, x, f"{p}.shape[{k}]", "a shape name")
-            if nm not in shapes:
-                raise ctx.err(f"{p}.shape[{k}]", _known("shape", nm, shapes), f"'{nm}'")
-            if nm in names:
-                raise ctx.err(f"{p}.shape[{k}]", "each shape once", f"'{nm}' twice")
-            names.append(nm)
-    else:
-        nm = _string(ctx, raw, f"{p}.shape", "a shape name")
-        if nm not in shapes:
-            raise ctx.err(f"{p}.shape", _known("shape", nm, shapes), f"'{nm}'")
-        names = [nm]
-    fractions: tuple[float, ...] = ()
+    groups = ctx.shape_groups
+    known = {**shapes, **groups}
+    listed = raw if isinstance(raw, list) else [raw]
+    if isinstance(raw, list) and not raw:
+        raise ctx.err(f"{p}.shape", "a shape name, or a non-empty array of shape names", "[]")
+    given = []
+    for k, x in enumerate(listed):
+        key = f"{p}.shape[{k}]" if isinstance(raw, list) else f"{p}.shape"
+        nm = _string(ctx, x, key, "a shape name")
+        if nm not in known:
+            raise ctx.err(key, _known("shape", nm, known), f"'{nm}'")
+        if nm in given:
+            raise ctx.err(key, "each shape once", f"'{nm}' twice")
+        given.append(nm)
+    vals = [1.0] * len(given)
     if "fractions" in t:
-        what = f"an array of {len(names)} numbers >= 0 (one per shape of the fill) with a positive sum"
+        what = f"an array of {len(given)} numbers >= 0 (one per shape of the fill) with a positive sum"
         fr = t["fractions"]
-        if not isinstance(fr, list) or len(fr) != len(names) or not all(_is_number(x) for x in fr):
+        if not isinstance(fr, list) or len(fr) != len(given) or not all(_is_number(x) for x in fr):
             raise ctx.err(f"{p}.fractions", what, _describe(fr))
         vals = [float(x) for x in fr]
         if any(not math.isfinite(x) or x < 0 for x in vals) or not sum(vals) > 0:
             raise ctx.err(f"{p}.fractions", what, _show(fr))
-        total = sum(vals)
-        fractions = tuple(x / total for x in vals)
-    elif len(names) > 1:
-        fractions = tuple(1.0 / len(names) for _ in names)
+    # a group (a folder of scans) shares its fraction equally among its members
+    names: list[str] = []
+    shares: list[float] = []
+    for nm, v in zip(given, vals):
+        members = groups.get(nm) or (nm,)
+        for m in members:
+            if m in names:
+                raise ctx.err(f"{p}.shape", "each shape once", f"'{m}' twice (through the group '{nm}')")
+            names.append(m)
+            shares.append(v / len(members))
+    fractions: tuple[float, ...] = ()
+    if len(names) > 1:
+        total = sum(shares)
+        fractions = tuple(x / total for x in shares)
     by = "count"
     if "fractions_by" in t:
         by = t["fractions_by"]
@@ -1528,7 +1585,7 @@ def parse_scenario(text: str, source: str = "<string>", load_files: bool = True,
     supports, containers = _parse_supports(ctx, doc, materials, bodies, load_files)
     fills = _parse_fills(ctx, doc, simulation, shapes, materials, containers, supports, bodies, load_files)
     nfree = len(bodies) + sum(f.count for f in fills)
-    if not nfree:
+    if not nfree and load_files:       # (a stored scenario without its shape files may not know)
         raise ctx.err("fills", "at least one body ([[bodies]] or a fill)", "none")
 
     pairs = {it.pair if it.pair[0] <= it.pair[1] else (it.pair[1], it.pair[0])
@@ -1547,6 +1604,7 @@ def parse_scenario(text: str, source: str = "<string>", load_files: bool = True,
         interactions=interactions, shapes=shapes, bodies=bodies, supports=supports,
         text=text, source=source,
         canonical_hash=canonical_hash(_hashed_document(doc, supports, terrain_sha256, shapes)),
+        shape_groups=dict(ctx.shape_groups),
         stages=stages, fills=fills, containers=containers, analysis=analysis, files_loaded=load_files,
     )
 
