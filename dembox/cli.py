@@ -172,6 +172,8 @@ def check(scenario, all_bodies):
 def info(runfile, rebound, as_json):
     """Summarise a run file (also one left by an interrupted or killed run)."""
     from .store import StoreError, read_run
+    if vtk_dir is None and shp_path is None:
+        _fail("dembox export: expected --vtk DIR and/or --shp PATH, found neither")
     try:
         run = read_run(runfile)
     except (StoreError, OSError) as exc:
@@ -387,8 +389,11 @@ def plot(metrics, outdir):
 
 @main.command()
 @click.argument("runfile", type=click.Path(dir_okay=False))
-@click.option("--vtk", "vtk_dir", type=click.Path(file_okay=False), required=True,
+@click.option("--vtk", "vtk_dir", type=click.Path(file_okay=False), default=None,
               help="Directory for the .vtp files (one per snapshot) and the .pvd time series.")
+@click.option("--shp", "shp_path", type=click.Path(dir_okay=False), default=None,
+              help="Rockable scene: the shape library PATH.shp of the bodies and supports, and the conf-file "
+                   "PATH.conf placing them as in the last snapshot (or the one --time names).")
 @click.option("--every", type=click.IntRange(min=1), default=1, show_default=True,
               help="Every N-th snapshot (the last always included).")
 @click.option("--time", "times", type=float, multiple=True,
@@ -397,8 +402,9 @@ def plot(metrics, outdir):
               help="coarse: flat chamfers for the rounded edges (a brick: 24 points, 26 polygons); "
                    "fine: rounded edges and corners faceted.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress line.")
-def export(runfile, vtk_dir, every, times, detail, quiet):
-    """The bodies' surfaces per snapshot for ParaView (VTK XML PolyData + .pvd)."""
+def export(runfile, vtk_dir, shp_path, every, times, detail, quiet):
+    """The bodies' surfaces per snapshot for ParaView (VTK XML PolyData + .pvd), and/or the
+    scene as a Rockable shape library and conf-file."""
     import numpy as np
 
     from .analysis.frame import removal_stages
@@ -407,6 +413,8 @@ def export(runfile, vtk_dir, every, times, detail, quiet):
     from .analysis.terrain import parse_stored_scenario
     from .scenario import ScenarioError
     from .store import StoreError, read_run
+    if vtk_dir is None and shp_path is None:
+        _fail("dembox export: expected --vtk DIR and/or --shp PATH, found neither")
     try:
         run = read_run(runfile)
     except (StoreError, OSError) as exc:
@@ -425,6 +433,26 @@ def export(runfile, vtk_dir, every, times, detail, quiet):
             sc = parse_stored_scenario(run.scenario_text, str(run.attrs.get("source", runfile)))
         except ScenarioError as exc:
             _fail(f"{runfile}: the scenario it holds: {exc}")
+        if shp_path is not None:
+            from .analysis.rockable import export_rockable
+            from .analysis.series import stage_of_steps as _stage_of_steps
+            stages = sc.run_stages()
+            dt_run = run.attrs.get("dt")
+            ends = (np.asarray(run.series("stages")["end_step"], np.int64)
+                    if "stages" in run.series_groups and run.rows("stages") else np.zeros(0, np.int64))
+            step = np.rint(t[rows[-1:]] / float(dt_run)).astype(np.int64) if dt_run else np.zeros(1, np.int64)
+            k_stage = int(min(_stage_of_steps(step, ends)[0], len(stages) - 1))
+            gone = {n for n, k in removal_stages(sc).items() if k <= k_stage}
+            try:
+                written_shp, conf, notes = export_rockable(run, shp_path, rows[-1], gravity=stages[k_stage].gravity,
+                                                           absent=gone)
+            except OSError as exc:
+                _fail(f"{shp_path}: cannot write ({exc})")
+            for note in notes:
+                click.echo(f"note: {note}", err=True)
+            click.echo(f"Rockable: {written_shp} and {conf} (t = {t[rows[-1]]:.6g} s)")
+        if vtk_dir is None:
+            return
         removed = removal_stages(sc)
         # the supports stored as bodies (/model/supports) by index; terrains go to their own files
         stored = run.model["supports"]["name"]
