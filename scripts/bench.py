@@ -41,8 +41,15 @@ from dembox.scenario import parse_scenario  # noqa: E402
 BRICK = (0.031, 0.015, 0.008)
 
 
+def rock_shape(vertices: int) -> dict:
+    """A random rock (docs/shapes.md) of `vertices` corners with outer extents 26 x 20 x 16 mm,
+    about the brick's volume (its equivalent diameter within 10 %), the same radius."""
+    return {"type": "random_rock", "size": [0.026, 0.02, 0.016], "vertices": int(vertices), "radius": 0.001,
+            "seed": 1}
+
+
 def slope_scenario(n: int, seed: int = 1, dt: float | str = "auto", skin: float | None = None,
-                   walls: bool = False) -> dict:
+                   walls: bool = False, shape: dict | None = None) -> dict:
     """n bricks on a lattice above a 45° plate joined to a horizontal plate at x = 0.
 
     The lattice has 8 rows along the slope and 8 layers; its width across the
@@ -83,7 +90,7 @@ def slope_scenario(n: int, seed: int = 1, dt: float | str = "auto", skin: float 
         "interactions": [
             {"pair": ["brick", "forex"], "kn": 1.0e5, "en2": 0.53, "kt_kn": 0.42, "mu": 0.46},
             {"pair": ["brick", "brick"], "kn": 1.0e5, "en2": 0.13, "kt_kn": 0.27, "mu": 0.86}],
-        "shapes": {"brick": {"type": "box", "size": list(BRICK), "radius": 0.001}},
+        "shapes": {"brick": shape or {"type": "box", "size": list(BRICK), "radius": 0.001}},
         "bodies": bodies,
         "supports": [
             {"name": "slope", "type": "rectangle", "material": "forex", "origin": [-3 * s, 3 * s, -width / 2],
@@ -193,14 +200,16 @@ def listed_groups(sim) -> dict:
             "touching": int(np.count_nonzero(c.kind != 0) + np.count_nonzero(hot.kind != 0))}
 
 
-def measure(n: int, threads: int, warmup: float, window: float, repeat: int, skin=None, walls=False):
+def measure(n: int, threads: int, warmup: float, window: float, repeat: int, skin=None, walls=False,
+            shape=None):
     import numba
 
     from dembox.engine.simulation import Simulation
     from dembox.model import build_model
 
     numba.set_num_threads(threads)
-    model = build_model(parse_scenario(tomli_w.dumps(slope_scenario(n, skin=skin, walls=walls)), source="<bench>"))
+    model = build_model(parse_scenario(tomli_w.dumps(slope_scenario(n, skin=skin, walls=walls, shape=shape)),
+                                       source="<bench>"))
     sim = Simulation(model)
     sim.initialise()
     dt = sim.dt
@@ -246,26 +255,32 @@ def main(argv=None):
     ap.add_argument("--window", type=float, default=0.02, help="s of simulated time per measurement")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--skin", type=float, default=None, help="Verlet skin (m); default: the engine's")
+    ap.add_argument("--rock-vertices", type=int, nargs="+", default=None,
+                    help="instead of bricks: random rocks of these vertex counts (rock_shape), one row each; "
+                         "0 stands for the brick")
     ap.add_argument("--walls", action="store_true",
                     help="side walls along the flow (a channel): no free sides, the same flow per brick at every n")
     args = ap.parse_args(argv)
     # compile once outside the measurements
     measure(20, 1, 0.001, 0.001, 1)
-    print(f"{'bricks':>7} {'threads':>7} {'us/body-step':>13} {'body-steps/s':>13} {'contacts/body':>13} "
+    shapes_run = [(None, "brick")] if not args.rock_vertices else [
+        (None if v == 0 else rock_shape(v), "brick" if v == 0 else f"rock{v}") for v in args.rock_vertices]
+    print(f"{'shape':>7} {'bricks':>7} {'threads':>7} {'us/body-step':>13} {'body-steps/s':>13} {'contacts/body':>13} "
           f"{'rebuild %':>9} {'rebuilds/1000':>13} {'peak MB':>8} {'dt':>9} {'t_end':>6} {'groups/body':>11} "
           f"{'feats/body':>10} {'motion':>7} {'contacts':>8} {'sums':>6} {'blocks/body':>11} {'open blocks':>11} "
           f"{'listed/body':>11} {'of them hot':>11} {'fastest':>8} {'mean':>6}")
-    for n in args.bricks:
-        for th in args.threads:
-            m = measure(n, th, args.warmup, args.window, args.repeat, args.skin, args.walls)
-            print(f"{n:7d} {th:7d} {m['us_per_body_step']:13.3f} {m['body_steps_per_s']:13.3e} "
-                  f"{m['contacts_per_body']:13.2f} {100 * m['rebuild_share']:9.1f} "
-                  f"{m['rebuilds_per_1000_steps']:13.1f} {m['peak_rss_MB']:8.0f} {m['dt']:9.2e} "
-                  f"{m['t_end']:6.3f} {m['groups_per_body']:11.1f} {m['features_per_body']:10.1f} "
-                  f"{m['us_motion']:7.3f} {m['us_contacts']:8.3f} {m['us_sums']:6.3f} {m['blocks_per_body']:11.2f} "
-                  f"{m['open_blocks_per_body']:11.2f} {m['listed_cold_per_body'] + m['listed_hot_per_body']:11.2f} "
-                  f"{m['listed_hot_per_body']:11.2f} {m['half_skins_per_1000_fastest']:8.1f} "
-                  f"{m['half_skins_per_1000_mean']:6.1f}", flush=True)
+    for shape, label in shapes_run:
+        for n in args.bricks:
+            for th in args.threads:
+                m = measure(n, th, args.warmup, args.window, args.repeat, args.skin, args.walls, shape)
+                print(f"{label:>7} {n:7d} {th:7d} {m['us_per_body_step']:13.3f} {m['body_steps_per_s']:13.3e} "
+                      f"{m['contacts_per_body']:13.2f} {100 * m['rebuild_share']:9.1f} "
+                      f"{m['rebuilds_per_1000_steps']:13.1f} {m['peak_rss_MB']:8.0f} {m['dt']:9.2e} "
+                      f"{m['t_end']:6.3f} {m['groups_per_body']:11.1f} {m['features_per_body']:10.1f} "
+                      f"{m['us_motion']:7.3f} {m['us_contacts']:8.3f} {m['us_sums']:6.3f} {m['blocks_per_body']:11.2f} "
+                      f"{m['open_blocks_per_body']:11.2f} {m['listed_cold_per_body'] + m['listed_hot_per_body']:11.2f} "
+                      f"{m['listed_hot_per_body']:11.2f} {m['half_skins_per_1000_fastest']:8.1f} "
+                      f"{m['half_skins_per_1000_mean']:6.1f}", flush=True)
 
 
 if __name__ == "__main__":
