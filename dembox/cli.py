@@ -172,8 +172,6 @@ def check(scenario, all_bodies):
 def info(runfile, rebound, as_json):
     """Summarise a run file (also one left by an interrupted or killed run)."""
     from .store import StoreError, read_run
-    if vtk_dir is None and shp_path is None:
-        _fail("dembox export: expected --vtk DIR and/or --shp PATH, found neither")
     try:
         run = read_run(runfile)
     except (StoreError, OSError) as exc:

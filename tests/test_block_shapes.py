@@ -186,3 +186,28 @@ def test_bad_block_files_are_refused_with_exit_status_2_and_nothing_written(tmp_
         assert res.exit_code == 2, res.output
         assert key in res.output
         assert not (tmp_path / f"out{k}.h5").exists()
+
+
+def _closed_volume(points, polygons):
+    vol = 0.0
+    for poly in polygons:
+        a = points[poly[0]]
+        for k in range(1, len(poly) - 1):
+            vol += np.dot(a, np.cross(points[poly[k]], points[poly[k + 1]])) / 6.0
+    return vol
+
+
+@pytest.mark.parametrize("detail, low", [("coarse", 0.97), ("fine", 0.995)])
+def test_paraview_draws_a_random_rock_as_it_is(detail, low):
+    """The exported surface of a block is its own rounded hull: inscribed in core + ball(r)
+    (never more volume), and missing only the chamfered roundings (r = 2 mm on a 4 cm rock:
+    a few per cent coarse, under 0.5 % fine)."""
+    from dembox.analysis.vtk import surface_mesh
+    b = blocks.random_rock((0.04, 0.03, 0.02), 30, 0.002, 4)
+    s = shapes.polyhedron_shape("rock", b.vertices, None, b.radius)
+    pts, polys = surface_mesh(s.vertices, s.face_normals, s.edges, s.face_offsets, s.face_vertices, s.radius, detail)
+    v = _closed_volume(pts, polys)
+    assert low * s.volume < v <= s.volume * (1 + 1e-12)
+    # every drawn point is a core vertex pushed out by r
+    d = np.min(np.linalg.norm(pts[:, None, :] - s.vertices[None], axis=2), axis=1)
+    assert np.allclose(d, s.radius, rtol=1e-9, atol=0)

@@ -214,11 +214,17 @@ def resolve(scenario, free_geometry=None) -> Settings:
 
 
 def _extents(g) -> tuple[float, float, float]:
-    """(smallest, largest outer extent, density x smallest extent) of the most common shape,
-    from the cores in the body frames (vertices +- radius along the principal axes)."""
+    """(smallest, largest outer extent, density x smallest extent) of the most common shape
+    (the body of median mass when no shape is that of half the bodies), from the cores in the
+    body frames (vertices +- radius along the principal axes)."""
     names = np.array(g.shape) if g.shape else np.zeros(g.n, str)
     values, counts = np.unique(names, return_counts=True)
     b = int(np.flatnonzero(names == values[np.argmax(counts)])[0])
+    if 2 * int(counts.max()) < g.n:
+        # no shape of half the bodies (a mixture, a fill of sizes, a jointed mass): the body
+        # of median mass stands for them
+        order = np.argsort(np.asarray(g.mass, float), kind="stable")
+        b = int(order[(g.n - 1) // 2])
     v = g.vertices[g.vert_start[b]:g.vert_start[b + 1]]
     ext = v.max(axis=0) - v.min(axis=0) + 2 * g.radius[b]
     return float(ext.min()), float(ext.max()), float(g.density[b] * ext.min())
@@ -229,6 +235,8 @@ def _extents_from_scenario(scenario) -> tuple[float, float, float]:
     # (shape, material) of every free body, in body order: the [[bodies]], then the fills' (not placed)
     bodies = [(b.shape, b.material) for b in scenario.bodies]
     bodies += [(f.shape, f.material) for f in scenario.fills for _ in range(f.count)]
+    # (a jointed fill's blocks, or a shape whose file was not read, have no shape to build here)
+    bodies = [(n, m) for n, m in bodies if n in scenario.shapes and getattr(scenario.shapes[n], "loaded", True)]
     if not bodies:
         return 0.01, 0.01, 1.0
     names = [shape for shape, _ in bodies]
