@@ -211,3 +211,22 @@ def test_paraview_draws_a_random_rock_as_it_is(detail, low):
     # every drawn point is a core vertex pushed out by r
     d = np.min(np.linalg.norm(pts[:, None, :] - s.vertices[None], axis=2), axis=1)
     assert np.allclose(d, s.radius, rtol=1e-9, atol=0)
+
+
+def test_a_run_does_not_resume_on_a_changed_shape_file(tmp_path):
+    V, T = box_triangles(BRICK)
+    f = tmp_path / "b.stl"
+    write_stl(f, V, T)
+    doc = drop_doc({"type": "mesh", "file": "b.stl", "radius": R})
+    doc["simulation"]["duration"] = 0.004
+    doc["output"].update({"snapshot_every": 0.001, "checkpoint_every": 0.002})
+    p = tmp_path / "s.toml"
+    p.write_text(tomli_w.dumps(doc))
+    out = tmp_path / "run.h5"
+    res = CliRunner().invoke(main, ["run", str(p), "-o", str(out), "--quiet"])
+    assert res.exit_code == 0, res.output
+    before = out.read_bytes()
+    write_stl(f, V * 1.01, T)                      # another block now
+    res = CliRunner().invoke(main, ["run", str(p), "-o", str(out), "--resume", "--quiet"])
+    assert res.exit_code == 2, res.output
+    assert out.read_bytes() == before              # the run file untouched

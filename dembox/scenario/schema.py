@@ -65,6 +65,8 @@ SHAPE_KEYS = {
     "rockable": ("type", "file", "name", "scale"),
     "random_rock": ("type", "size", "vertices", "radius", "seed"),
 }
+#: a block read without max_vertices whose core has more vertices than this gets a warning
+LARGE_CORE = 100
 #: the shape types read from a file (dembox.blocks): their sha256 enter the canonical hash
 FILE_SHAPE_TYPES = ("mesh", "points", "rockable")
 #: the key the hashed document gets for the sha256 of a file shape's file
@@ -595,8 +597,13 @@ def _parse_block(ctx: _Ctx, name: str, typ: str, s: dict, p: str, load_files: bo
     except blocks.BlockError as e:
         raise ctx.err(f"{p}.{e.key}", e.expected, e.found) from None
     verts = tuple(tuple(float(x) for x in v) for v in b.vertices)
+    warnings = tuple(b.warnings)
+    if len(verts) > LARGE_CORE and typ in ("mesh", "points") and "max_vertices" not in kw:
+        warnings += (f"its core has {len(verts)} vertices: the contact cost grows faster than the vertex "
+                     f"count (a 100-vertex rock costs about 16 bricks per body-step, BENCHMARKS.md "
+                     f"\"Vertex count\"); set max_vertices (docs/shapes.md, \"Simplification\")",)
     common = dict(name=name, radius=float(b.radius), source=typ, file=file, path=path, sha256=b.sha256,
-                  notes=tuple(b.notes), warnings=tuple(b.warnings))
+                  notes=tuple(b.notes), warnings=warnings)
     if len(verts) == 1:                       # a one-vertex Rockable shape: a sphere
         return ShapeSpec(type="sphere", **common)
     faces = None if b.faces is None else tuple(tuple(int(i) for i in f) for f in b.faces)
