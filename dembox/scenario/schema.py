@@ -600,7 +600,7 @@ def _parse_block(ctx: _Ctx, name: str, typ: str, s: dict, p: str, load_files: bo
     warnings = tuple(b.warnings)
     if len(verts) > LARGE_CORE and typ in ("mesh", "points") and "max_vertices" not in kw:
         warnings += (f"its core has {len(verts)} vertices: the contact cost grows faster than the vertex "
-                     f"count (a 100-vertex rock costs about 16 bricks per body-step, BENCHMARKS.md "
+                     f"count (a 100-vertex rock costs about 13 bricks per body-step, BENCHMARKS.md "
                      f"\"Vertex count\"); set max_vertices (docs/shapes.md, \"Simplification\")",)
     common = dict(name=name, radius=float(b.radius), source=typ, file=file, path=path, sha256=b.sha256,
                   notes=tuple(b.notes), warnings=warnings)
