@@ -230,3 +230,50 @@ def test_a_run_does_not_resume_on_a_changed_shape_file(tmp_path):
     res = CliRunner().invoke(main, ["run", str(p), "-o", str(out), "--resume", "--quiet"])
     assert res.exit_code == 2, res.output
     assert out.read_bytes() == before              # the run file untouched
+
+
+def test_check_reports_a_simplified_scan(tmp_path):
+    """dembox check: the shape's vertex count, volume and inertia, and what the
+    simplification cost; the simplified block keeps the unsimplified one's swept volume
+    within 2 % (here restored exactly by the scale)."""
+    rng = np.random.default_rng(0)
+    P = rng.normal(size=(1500, 3))
+    P /= np.linalg.norm(P, axis=1)[:, None]
+    P *= [0.02, 0.015, 0.01]
+    np.savetxt(tmp_path / "cloud.xyz", P)
+    doc = drop_doc({"type": "points", "file": "cloud.xyz", "radius": R, "max_vertices": 30})
+    p = tmp_path / "s.toml"
+    p.write_text(tomli_w.dumps(doc))
+    res = CliRunner().invoke(main, ["check", str(p)])
+    assert res.exit_code == 0, res.output
+    line = next(ln for ln in res.output.splitlines() if ln.startswith("shape 'brick': points"))
+    assert "polyhedron, 30 core vertices" in line or " core vertices" in line
+    nv = int(line.split("polyhedron, ")[1].split(" core")[0])
+    assert 4 <= nv <= 30
+    assert "volume" in line and "principal inertia" in line
+    assert "simplified:" in res.output and "swept volume" in res.output
+    full = blocks.points_block(tmp_path / "cloud.xyz", R)
+    simple = blocks.points_block(tmp_path / "cloud.xyz", R, max_vertices=30)
+    v_full = shapes.polyhedron_shape("a", full.vertices, None, R).volume
+    v_simple = shapes.polyhedron_shape("b", simple.vertices, None, R).volume
+    assert abs(v_simple / v_full - 1.0) < 0.02
+
+
+def test_check_warns_for_a_strongly_non_convex_mesh(tmp_path):
+    # an L-shaped prism: the hull adds a third to its volume
+    V = np.array([[0, 0, 0], [2, 0, 0], [2, 1, 0], [1, 1, 0], [1, 2, 0], [0, 2, 0]], float) * 0.01
+    top = V + [0, 0, 0.01]
+    allv = np.vstack([V, top])
+    tris = [(0, 2, 1), (0, 3, 2), (0, 5, 3), (3, 5, 4)]                     # bottom, facing -z
+    tris += [(6 + a, 6 + c, 6 + b) for a, b, c in tris]                     # top, facing +z
+    for k in range(6):                                                      # the sides
+        a, b = k, (k + 1) % 6
+        tris += [(a, b, 6 + b), (a, 6 + b, 6 + a)]
+    write_obj(tmp_path / "l.obj", allv, np.array(tris))
+    doc = drop_doc({"type": "mesh", "file": "l.obj", "radius": R})
+    p = tmp_path / "s.toml"
+    p.write_text(tomli_w.dumps(doc))
+    res = CliRunner().invoke(main, ["check", str(p)])
+    assert res.exit_code == 0, res.output
+    line = next(ln for ln in res.output.splitlines() if "strongly non-convex" in ln)
+    assert line.strip().startswith("warning:") and "17 % more volume" in line

@@ -270,7 +270,9 @@ def test_simplified_sphere_cloud(tmp_path):
     s = polyhedron_shape("rock", b.vertices, None, b.radius)
     assert abs(s.volume / V_full - 1.0) < 0.02
     assert abs(b.simplified_volume_error) < 0.02
-    assert s.volume / V_full - 1.0 == pytest.approx(b.simplified_volume_error, abs=1e-9)
+    # (the unsimplified block's core has its near-coincident vertices merged, block.clean_core:
+    # that moves its volume by under 1e-6, the error is against the core before the merge)
+    assert s.volume / V_full - 1.0 == pytest.approx(b.simplified_volume_error, abs=1e-5)
     text = "\n".join(b.notes)
     assert f"simplified: {len(full.vertices)} -> {len(b.vertices)} core vertices" in text
     assert "volume restored" in text and "principal moments" in text and " m from the simplified core" in text

@@ -180,7 +180,40 @@ def core_from_points(P: np.ndarray, radius: float, max_vertices: int | None, p: 
         C = s.vertices
         err = s.volume_error
         notes.extend(s.notes)
+    C = clean_core(C, radius, notes, p)
     return C, Vh, len(H), float(err), notes
+
+
+#: merge tolerances tried, as fractions of the radius, for a core whose hull has faces too
+#: small to be faces (erosion splits each vertex of a triangulated scan into a cluster of
+#: core vertices a fraction of r apart): 0 = as it is
+CORE_MERGE_FRACTIONS = (0.0, 1e-3, 1e-2, 1e-1)
+
+
+def clean_core(C: np.ndarray, radius: float, notes: list, p: str) -> np.ndarray:
+    """The core, with the vertices of each cluster closer than f * radius merged (the first
+    one kept; f from CORE_MERGE_FRACTIONS, the smallest that makes a valid polyhedron: the
+    block then moves inward by at most f * radius); BlockError if none does."""
+    from ..shapes import ShapeError, polyhedron_shape
+
+    last = None
+    for f in CORE_MERGE_FRACTIONS:
+        W = C if f == 0.0 else C[polytope._first_of_clusters(C / (f * radius))]
+        if f > 0.0:
+            from scipy.spatial import ConvexHull
+            W = W[np.sort(ConvexHull(W).vertices)]
+        try:
+            polyhedron_shape("core", W, None, radius)
+        except ShapeError as e:
+            last = e
+            continue
+        if f > 0.0:
+            notes.append(f"merged core vertices closer than {f:g} x the radius ({f * radius:.3g} m; faces too "
+                         f"small to be faces): {len(C)} -> {len(W)} core vertices")
+        return W
+    raise BlockError("a block whose core makes a valid polyhedron",
+                     f"{p}: {last} (even with core vertices closer than {CORE_MERGE_FRACTIONS[-1]:g} x the "
+                     f"radius merged); set max_vertices", "file")
 
 
 def make_block(vertices, faces, radius, source, file, sha256, hull_volume, mesh_volume, input_vertices,
