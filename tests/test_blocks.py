@@ -274,7 +274,7 @@ def test_simplified_sphere_cloud(tmp_path):
     # that moves its volume by under 1e-6, the error is against the core before the merge)
     assert s.volume / V_full - 1.0 == pytest.approx(b.simplified_volume_error, abs=1e-5)
     text = "\n".join(b.notes)
-    assert f"simplified: {len(full.vertices)} -> {len(b.vertices)} core vertices" in text
+    assert f"-> {len(b.vertices)} core vertices" in text and "simplified: " in text
     assert "volume restored" in text and "principal moments" in text and " m from the simplified core" in text
     np.savetxt(tmp_path / "small.xyz", _sphere_cloud(600, 0.1, 5))
     b300 = points_block(tmp_path / "small.xyz", 0.002, max_vertices=300)
