@@ -277,3 +277,34 @@ def test_check_warns_for_a_strongly_non_convex_mesh(tmp_path):
     assert res.exit_code == 0, res.output
     line = next(ln for ln in res.output.splitlines() if "strongly non-convex" in ln)
     assert line.strip().startswith("warning:") and "17 % more volume" in line
+
+
+def test_export_shp_gives_the_scene_back_for_rockable(tmp_path):
+    """dembox export --shp: the library holds each body's core with dembox's exact volume
+    (mass / density) and the supports; the conf-file places every body where the run left it."""
+    doc = drop_doc({"type": "random_rock", "size": [0.03, 0.02, 0.015], "vertices": 14, "radius": R, "seed": 2})
+    doc["simulation"]["duration"] = 0.004
+    doc["output"].update({"snapshot_every": 0.001, "checkpoint_every": 0.002})
+    p = tmp_path / "s.toml"
+    p.write_text(tomli_w.dumps(doc))
+    out = tmp_path / "run.h5"
+    assert CliRunner().invoke(main, ["run", str(p), "-o", str(out), "--quiet"]).exit_code == 0
+    res = CliRunner().invoke(main, ["export", str(out), "--shp", str(tmp_path / "rk" / "scene")])
+    assert res.exit_code == 0, res.output
+    lib = {s.name: s for s in blocks.read_shp(tmp_path / "rk" / "scene.shp")}
+    from dembox.store import read_run
+    with read_run(out) as run:
+        mass = float(np.asarray(run.model["bodies"]["mass"])[0])
+        last = run.rows("snapshots") - 1
+        pos = np.asarray(run.series("snapshots", rows=slice(last, last + 1))["position"]).reshape(-1, 3)
+    rock = lib["brick"]
+    assert rock.pre_comp_done == "y" and len(rock.vertices) == 14
+    assert rock.volume == pytest.approx(mass / 1700.0, rel=1e-12)
+    assert "floor" in lib and len(lib["floor"].faces) == 1
+    conf = (tmp_path / "rk" / "scene.conf").read_text().splitlines()
+    assert conf[0].startswith("Rockable ") and "forceLaw Avalanche" in conf
+    assert "nDriven 1" in conf and "Particles 2" in conf
+    body = next(ln for ln in conf if ln.startswith("brick "))
+    assert np.allclose([float(x) for x in body.split()[4:7]], pos[0], rtol=0, atol=1e-15)
+    res = CliRunner().invoke(main, ["export", str(out)])
+    assert res.exit_code == 2

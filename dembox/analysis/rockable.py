@@ -8,7 +8,7 @@ Rockable conf-file placing them as in one snapshot (docs/shapes.md, "Back to Roc
   Rockable takes the mass properties as dembox computed them.  A plate (a rectangle
   support) is a 4-vertex, 1-face shape of its radius; a terrain surface is left out (it
   is no Rockable shape; the conf-file says so).
-* ``<stem>.conf``: header, time, the contact law of the run (``forceLaw Avalanches``:
+* ``<stem>.conf``: header, time, the contact law of the run (``forceLaw Avalanche``:
   knContact, en2Contact, ktContact, muContact per pair of groups, group = material index),
   densities, gravity, ``shapeFile``, ``nDriven`` (the supports, first) and ``Particles``
   with each body's position (its centre of mass), velocity, orientation (body frame ->
@@ -113,7 +113,7 @@ def export_rockable(run, path, row: int = -1, gravity=None, absent=()) -> tuple[
              f", snapshot at t = {t:.9g} s; SI units", f"t {t:.17g}", f"dt {float(run.attrs.get('dt', 1e-6)):.17g}",
              f"tmax {t + 1.0:.17g}", "interVerlet 0.01", "interConf 0.05",
              f"DVerlet {2.0 * float(np.max(geo.radius)) if geo.n else 0.01:.6g}",
-             f"dVerlet {float(np.max(geo.radius)) if geo.n else 0.005:.6g}", "forceLaw Avalanches"]
+             f"dVerlet {float(np.max(geo.radius)) if geo.n else 0.005:.6g}", "forceLaw Avalanche"]
     for a in range(len(mats)):
         lines.append(f"density {a} {dens[a]:.17g}")
     for a in range(len(mats)):
