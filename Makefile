@@ -5,7 +5,7 @@ STAMP := $(VENV)/.installed
 
 .PHONY: demo test install clean clean-packings paper-random paper-ordered paper-bevel small-random small-ordered small-bevel \
 	paper-calibration calibration-support sweep-small-seeds terrain-demo paper-random-mesh small-random-mesh \
-	small-rocks jointed-slope
+	small-rocks small-scans jointed-slope
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -77,13 +77,19 @@ small-random-mesh: $(STAMP)
 	$(call ANALYSE,small_random_mesh.h5,small_random_mesh,small_*,small)
 
 # Real blocks (docs/shapes.md): the small random pour with a mixture of three random rocks of
-# log-normal sizes instead of bricks; a jointed rock mass (three joint sets cutting the paper's
+# log-normal sizes instead of bricks, or with a folder of scans; a jointed rock mass (three joint sets cutting the paper's
 # release box) released down the paper's slope.  Each resumable, then analysed, with a ParaView
 # time series of the blocks as they are (rounded hulls) in analysis/<case>_vtk/.
 small-rocks: $(STAMP)
 	$(call RUN_RESUMABLE,scenarios/small_rocks.toml,small_rocks.h5)
 	$(call ANALYSE,small_rocks.h5,small_rocks,small_rocks,small_rocks)
 	$(BIN)/dembox export small_rocks.h5 --vtk analysis/small_rocks_vtk --every 10 --quiet
+
+# The same pour with a folder of scanned blocks (scenarios/scans/*.stl, scripts/make_scans.py).
+small-scans: $(STAMP)
+	$(call RUN_RESUMABLE,scenarios/small_scans.toml,small_scans.h5)
+	$(call ANALYSE,small_scans.h5,small_scans,small_scans,small_scans)
+	$(BIN)/dembox export small_scans.h5 --vtk analysis/small_scans_vtk --every 10 --quiet
 
 jointed-slope: $(STAMP)
 	$(call RUN_RESUMABLE,scenarios/jointed_slope.toml,jointed_slope.h5)
