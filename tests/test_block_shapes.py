@@ -308,3 +308,19 @@ def test_export_shp_gives_the_scene_back_for_rockable(tmp_path):
     assert np.allclose([float(x) for x in body.split()[4:7]], pos[0], rtol=0, atol=1e-15)
     res = CliRunner().invoke(main, ["export", str(out)])
     assert res.exit_code == 2
+
+
+def test_the_block_scenarios_read_as_documented():
+    """The shipped examples (docs/shapes.md): the scans are a group of five simplified blocks,
+    the rocks a mixture of three, the jointed source 156 blocks touching without overlap."""
+    sc = load_scenario(ROOT / "scenarios" / "small_scans.toml")
+    members = sc.shape_groups["scan"]
+    assert len(members) == 5 and sc.fills[0].shape_names == members and sc.fills[0].count == 200
+    assert all(len(sc.shapes[m].vertices) <= 24 for m in members)
+    sc = load_scenario(ROOT / "scenarios" / "small_rocks.toml")
+    assert sc.fills[0].shape_names == ("clast", "slab", "block") and sc.fills[0].sizes.law == "lognormal"
+    sc = load_scenario(ROOT / "scenarios" / "jointed_slope.toml")
+    assert sc.fills[0].type == "jointed" and sc.fills[0].count == 156
+    from dembox.run import start_overlaps
+    rep = start_overlaps(sc, build_model(sc))
+    assert not rep.intersecting and rep.shallow_count == 0 and rep.touching_count > 0
