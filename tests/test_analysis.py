@@ -434,3 +434,24 @@ def test_analyse_a_real_run(tmp_path):
     err = ds["energy_closure_error"].values
     assert np.all(np.abs(err) < 2e-2 * np.maximum(ds["energy_scale"].values, 1e-12) + 1e-12)
     assert ds.attrs["energy_closure_source"] == "energy_reference"
+
+
+def test_scan_height_is_the_mean_height_per_scanner_cell(tmp_path):
+    """H_scan ([analysis] scan_resolution): a layer of flat bricks seen by a 5 mm scanner has a
+    cell wholly on a brick's flat top (29 x 13 mm flat, rounding excluded): H_scan = H = 8 mm,
+    exactly (the flat face sampled).  A 50 mm scanner averages a lone brick over cells wider
+    than its 31 x 15 mm footprint: no cell's mean exceeds the thickness times the footprint's
+    share of a cell, 8 mm x (31 x 15) / (50 x 50), well below H."""
+    doc = deposit_doc(layer(0.1, -0.075, 4, 4))
+    m = metrics(tmp_path, doc).metrics
+    assert m["H"] == pytest.approx(LY, abs=1e-9)
+    assert m["H_scan"] == pytest.approx(LY, abs=1e-9)
+    one = deposit_doc([brick(0.2, LY / 2, 0.0)], analysis={"scan_resolution": 0.05, "edge_density": 1.0})
+    m1 = metrics(tmp_path, one, name="one.h5").metrics
+    assert m1["H"] == pytest.approx(LY, abs=1e-9)
+    assert 0.0 < m1["H_scan"] <= LY * (LX * LZ) / 0.05 ** 2 * (1 + 1e-9)
+    # the key is validated like the others
+    bad = deposit_doc([brick(0.2, LY / 2, 0.0)], analysis={"scan_resolution": 0.0})
+    with pytest.raises(ScenarioError) as e:
+        scenario(bad)
+    assert e.value.key == "analysis.scan_resolution"

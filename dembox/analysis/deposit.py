@@ -26,6 +26,8 @@ METRICS = {
     "R": ("m", "run-out: from the hinge (x = 0) to the distal front of the deposit (Fig. 9)"),
     "W": ("m", "total width of the deposit along z (Fig. 9)"),
     "H": ("m", "maximum deposit thickness above the supporting surface (Fig. 9)"),
+    "H_scan": ("m", "maximum deposit height as a scanner sees it: the largest mean thickness over the cells of "
+                    "a grid of side scan_resolution (fringe projection, laser scan)"),
     "X_CM": ("m", "x of the deposit's centre of mass, from the hinge (Fig. 9)"),
     "phi_CM": ("degree", "travel angle: below horizontal, from the released mass's initial centre of mass "
                          "to the deposit's centre of mass (Fig. 9)"),
@@ -194,6 +196,7 @@ def deposit_metrics(geo, pos, quat, vel, angvel, settings, surface, release_pos=
     fd = fields(grid, dsub, dV, dN, sgeo, SV, SN, ground=tground)
     out["deposit_fields"] = fd
     m["H"] = float(fd["thickness_max"].max())
+    m["H_scan"] = scan_height(dsub, dV, dN, (sgeo, SV, SN), tground, settings.scan_resolution, lo[dep], hi[dep])
     m["area"] = float(fd["covered"].sum() * grid.area)
     m["bulk_volume"] = float(fd["thickness"].sum() * grid.area)
     m["H_mean"] = m["bulk_volume"] / m["area"] if m["area"] > 0 else math.nan
@@ -230,6 +233,21 @@ def deposit_metrics(geo, pos, quat, vel, angvel, settings, surface, release_pos=
         out["terrain"] = terrain_deposit(terrain, settings, geo, pos, quat, idx, dep, sub, V, dsub, dV,
                                          (sgeo, SV, SN), tground, surface, release_pos, release_quat, m)
     return out
+
+
+#: sample columns per side of a scanner cell (H_scan): 5 x 5 columns of each cell averaged
+SCAN_SUBSAMPLES = 5
+
+
+def scan_height(dsub, dV, dN, surface, ground, resolution: float, lo, hi) -> float:
+    """The deposit's maximum height as a scanner of resolution `resolution` (m) sees it: the
+    mean thickness (top of the deposit's bodies above the supporting surface, 0 where none)
+    over each cell of a grid of that side, sampled by SCAN_SUBSAMPLES^2 columns, at its
+    largest (m).  Never above H; tends to H as the resolution goes to zero."""
+    sgeo, SV, SN = surface
+    grid = grid_around(lo[:, [0, 2]].min(axis=0), hi[:, [0, 2]].max(axis=0), resolution, SCAN_SUBSAMPLES)
+    f = fields(grid, dsub, dV, dN, sgeo, SV, SN, ground=ground)
+    return float(np.max(f["thickness"])) if f["thickness"].size else math.nan
 
 
 def _surface_long(grid, sgeo, SV, SN, upstream, ground=None) -> dict:

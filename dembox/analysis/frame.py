@@ -85,6 +85,7 @@ class Settings:
     min_cluster_fraction: float
     moving_speed: float                  # m/s
     front_band: float                    # m
+    scan_resolution: float = 0.005       # m, cell of H_scan (the mean height per cell, as a scanner sees it)
     removed: dict = field(default_factory=dict)   # support name -> index of the stage that removes it
 
     def as_attrs(self) -> dict:
@@ -97,6 +98,7 @@ class Settings:
                "analysis_join_distance_m": self.join_distance,
                "analysis_min_cluster_fraction": self.min_cluster_fraction,
                "analysis_moving_speed_m_s": self.moving_speed, "analysis_front_band_m": self.front_band,
+               "analysis_scan_resolution_m": self.scan_resolution,
                "analysis_surface": ", ".join(self.surface) or "(none)",
                "analysis_release_box": getattr(self.release_box, "name", "") or "(none)",
                "analysis_release_point_from": self.release_point_source,
@@ -210,7 +212,8 @@ def resolve(scenario, free_geometry=None) -> Settings:
                     cell=float(a.cell), subsamples=int(a.subsamples), edge_density=edge,
                     edge_density_source=edge_src, density_window=window, join_distance=join,
                     min_cluster_fraction=float(a.min_cluster_fraction), moving_speed=float(a.moving_speed),
-                    front_band=band, removed=removed)
+                    front_band=band, scan_resolution=float(getattr(a, "scan_resolution", 0.005)),
+                    removed=removed)
 
 
 def _extents(g) -> tuple[float, float, float]:

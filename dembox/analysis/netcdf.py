@@ -257,7 +257,7 @@ def metrics_table(ds: xr.Dataset) -> str:
         lines.append(f"  {_LABELS[name]:<24}{_fmt(g(name), units):>10}  {units:<7}{ext:>15}")
     lines.append("")
     more = [("x_rear", "rear"), ("x_front", "front"), ("z_min", "edge -z"), ("z_max", "edge +z"),
-            ("Y_CM", "Y_CM"), ("Z_CM", "Z_CM"), ("H_mean", "mean thickness"), ("area", "plan area"),
+            ("Y_CM", "Y_CM"), ("Z_CM", "Z_CM"), ("H_scan", "max height, scanned"), ("H_mean", "mean thickness"), ("area", "plan area"),
             ("bulk_volume", "bulk volume"), ("mass", "mass"), ("bulk_density", "bulk density"),
             ("solid_fraction", "solid fraction")]
     if "flow_azimuth" in ds:

@@ -259,6 +259,7 @@ class AnalysisSpec:
     min_cluster_fraction: float = 0.05        # clusters lighter than this fraction are outliers
     moving_speed: float = 0.05                # m/s, a body faster than this is still moving
     front_band: float | None = None           # m, band behind the front for its material velocity
+    scan_resolution: float = 0.005            # m, cell of the scanner-like height H_scan (mean per cell)
 
 
 def _pair_key(a: str, b: str) -> tuple[str, str]:

@@ -44,7 +44,7 @@ TOP_KEYS = ("format", "title", "simulation", "output", "materials", "interaction
             "shapes", "bodies", "supports", "fills", "stages", "analysis")
 ANALYSIS_KEYS = ("origin", "downstream", "up", "surface", "release_box", "release_point", "release_stage",
                  "cell", "subsamples", "edge_density", "density_window", "join_distance", "min_cluster_fraction",
-                 "moving_speed", "front_band")
+                 "moving_speed", "front_band", "scan_resolution")
 #: the [analysis] table does not change the simulation: left out of the canonical hash
 NOT_HASHED = ("analysis",)
 SIMULATION_KEYS = ("dt", "duration", "gravity", "seed", "dt_safety", "allow_unstable_dt", "skin")
@@ -1517,7 +1517,7 @@ def _parse_analysis(ctx: _Ctx, doc: dict, supports, containers: dict, stages) ->
             raise ctx.err(key, f"the name of a stage: {listed}", f'"{name}"')
         kw["release_stage"] = name
     for k, unit in (("cell", "m"), ("edge_density", "kg/m2"), ("density_window", "m"), ("moving_speed", "m/s"),
-                    ("front_band", "m")):
+                    ("front_band", "m"), ("scan_resolution", "m")):
         if k in t:
             kw[k] = _positive(ctx, t[k], f"{p}.{k}", f"a positive number ({unit})")
     if "join_distance" in t:
