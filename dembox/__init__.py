@@ -11,8 +11,10 @@ __version__ = "0.1.0"
 #: vertex leaving a face of a convex core opens when it is in front of a listed face,
 #: instead of being carried as a deep contact onto a neighbouring face less than 60 deg
 #: away that it is behind (polyhedra with close faces, bevelled bricks; boxes and the
-#: paper's plain bricks are unchanged bit for bit: tests/test_bit_identity.py).
-PHYSICS_VERSION = 3
+#: paper's plain bricks are unchanged bit for bit: tests/test_bit_identity.py); 4: the
+#: stored tangential force of a contact turns with the pair's mean spin about the contact
+#: normal (objectivity; docs/physics.md, "Contact law"), not only with the normal's tilt.
+PHYSICS_VERSION = 4
 
 # A process started by one of ours (a worker of a study, of Dask) inherits the kernel cache
 # directory that dembox.engine chose (NUMBA_CACHE_DIR under ~/.cache/dembox/numba/<hash>);

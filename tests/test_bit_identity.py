@@ -29,17 +29,18 @@ from bit_hashes import hash_in_subprocess  # noqa: E402
 
 #: (scenario, steps or None for the whole run) -> (last step, sha256 of pos then quat)
 RECORDED = {
-    ("brick_drop.toml", None): (32000, "b54e630bc917816f8f52b0968f10e39764efb9f069744b97bf090a8cf2039d53"),
-    ("small_random.toml", 20000): (20000, "974d8dd680c21d199e712bbdb25c15de8cd04972f728435663763675be0da4b4"),
-    ("small_ordered.toml", 20000): (20000, "66e1bb2d5124fb055749cd655c34bf7a251a2fde44ef3339a0a71c6a41831c69"),
+    ("brick_drop.toml", None): (32000, "d18f4d9af950687421e4d64bb545c4f259590080c55f4dc71a421cc591326324"),
+    ("small_random.toml", 20000): (20000, "5b4c77846f74fbc375d00b747f5181f0a8be9fe9561e676506b587adb730b0fe"),
+    ("small_ordered.toml", 20000): (20000, "48e502cb8fc13d1a1b5d431ef48deec909c0471f8f9a6b5982428b88a808195f"),
 }
 
 
 def test_the_hashes_belong_to_this_physics_version():
-    # recorded at physics version 2 and unchanged at 3 (version 3 changed how a vertex opens
-    # on polyhedra whose faces are less than 60 degrees apart: these scenes have boxes only,
-    # faces 90 degrees apart); a new version must check or record its own hashes
-    assert PHYSICS_VERSION == 3
+    # recorded at physics version 4 (session 13: the stored tangential force turns with the
+    # pair's spin about the contact normal, which every spinning contact feels; versions 2 and
+    # 3 had one set of hashes, 3 having changed only polyhedra whose faces are less than 60
+    # degrees apart); a new version must check or record its own hashes
+    assert PHYSICS_VERSION == 4
 
 
 @pytest.mark.parametrize("threads", [1, 2])

@@ -107,7 +107,7 @@ def test_stick_phase_stores_kt_times_the_sliding_and_dissipates_nothing():
     dissipated = 0.0
     for step in range(200):
         ref, _ = _reference_tangential(f, n, v, dt, KT, MU, fn)
-        fx, fy, fz, d = tangential_force(f[0], f[1], f[2], *n, *v, dt, KT, MU, fn)
+        fx, fy, fz, d = tangential_force(f[0], f[1], f[2], *n, *v, dt, KT, MU, fn, 0.0)
         f = np.array([fx, fy, fz])
         np.testing.assert_allclose(f, ref, rtol=1e-12, atol=1e-15)
         dissipated += d
@@ -139,13 +139,13 @@ def test_slip_phase_caps_the_force_at_mu_fn_and_dissipates_the_slip_work():
     f = np.zeros(3)
     stick_steps = int(MU * fn / (KT * speed * dt))      # steps before the cap is reached
     for _ in range(stick_steps + 2):
-        fx, fy, fz, _ = tangential_force(*f, *n, *v, dt, KT, MU, fn)
+        fx, fy, fz, _ = tangential_force(*f, *n, *v, dt, KT, MU, fn, 0.0)
         f = np.array([fx, fy, fz])
     np.testing.assert_allclose(f, -MU * fn * v / speed, rtol=1e-12)
     dissipated = 0.0
     for _ in range(100):
         ref, _ = _reference_tangential(f, n, v, dt, KT, MU, fn)
-        fx, fy, fz, d = tangential_force(*f, *n, *v, dt, KT, MU, fn)
+        fx, fy, fz, d = tangential_force(*f, *n, *v, dt, KT, MU, fn, 0.0)
         f = np.array([fx, fy, fz])
         np.testing.assert_allclose(f, ref, rtol=1e-12)
         dissipated += d
@@ -166,13 +166,13 @@ def test_a_rotating_contact_frame_turns_the_stored_force_with_its_magnitude_kept
         proj = t - np.dot(t, n) * n
         np.testing.assert_allclose(out, proj * 5.0 / np.linalg.norm(proj), rtol=1e-12, atol=1e-14)
     # with the same normal and no sliding the force is unchanged, and nothing is dissipated
-    fx, fy, fz, d = tangential_force(*t, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1e-5, KT, MU, 100.0)
+    fx, fy, fz, d = tangential_force(*t, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1e-5, KT, MU, 100.0, 0.0)
     assert (fx, fy, fz) == (3.0, 0.0, 4.0) and d == 0.0
 
 
 def test_no_tangential_law_without_kt_or_mu():
-    assert tangential_force(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 1e-5, 0.0, MU, 10.0) == (0.0, 0.0, 0.0, 0.0)
-    assert tangential_force(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 1e-5, KT, 0.0, 10.0) == (0.0, 0.0, 0.0, 0.0)
+    assert tangential_force(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 1e-5, 0.0, MU, 10.0, 0.0) == (0.0, 0.0, 0.0, 0.0)
+    assert tangential_force(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 1e-5, KT, 0.0, 10.0, 0.0) == (0.0, 0.0, 0.0, 0.0)
 
 
 def test_an_opening_contact_gives_up_exactly_its_elastic_energies():

@@ -89,3 +89,50 @@ def test_a_sphere_rolling_without_slipping_keeps_rolling():
     assert abs(friction) < 1e-5 * e0["kinetic"]
     assert e1["kinetic"] == pytest.approx(e0["kinetic"], rel=1e-4)
 
+
+
+def test_the_stored_tangential_force_turns_with_the_spin_about_the_normal():
+    """contact_law.tangential_force: with no relative displacement, the stored force keeps its
+    magnitude and turns by the pair's spin about the normal (objectivity), and the tilt of
+    the normal alone turns it into the new plane with its magnitude kept."""
+    from dembox.engine.contact_law import tangential_force
+    f = tangential_force.py_func
+    angle = 5e-3
+    fx, fy, fz, diss = f(1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1e-4, 1e4, 0.5, 10.0, angle)
+    assert math.hypot(fx, fy) == pytest.approx(1.0, rel=1e-14) and fz == 0.0
+    assert math.atan2(fy, fx) == pytest.approx(angle, rel=1e-12)
+    assert abs(diss) < 1e-15                                  # turning stores and costs nothing
+    n = np.array([math.sin(1e-3), 0.0, math.cos(1e-3)])       # the normal tilted about y
+    fx, fy, fz, _ = f(1.0, 0.0, 0.0, n[0], n[1], n[2], 0.0, 0.0, 0.0, 1e-4, 1e4, 0.5, 10.0, 0.0)
+    assert math.sqrt(fx * fx + fy * fy + fz * fz) == pytest.approx(1.0, rel=1e-14)
+    assert abs(fx * n[0] + fy * n[1] + fz * n[2]) < 1e-15
+
+
+def test_a_pair_spinning_rigidly_about_its_contact_normal_turns_its_force_with_it():
+    """Two heavy spheres touching along x, spinning together about x (no motion of the contact
+    point), a tangential force stored in the contact: after 0.02 s it keeps its magnitude and
+    has turned with the pair by w t, as the bodies have."""
+    doc = base_scenario(gravity=[0.0, 0.0, 0.0])
+    doc["materials"]["lead"] = {"density": 1.0e15}           # the stored force moves nothing
+    doc["shapes"] = {"ball": {"type": "sphere", "radius": R_SPHERE}}
+    add_pair(doc, "lead", "lead", dict(kn=1.0e5, en2=1.0, kt_kn=0.4, mu=0.5))
+    w = 20.0
+    h = 1e-5                                                 # a small overlap: a normal force
+    doc["bodies"] = [{"shape": "ball", "material": "lead", "position": [-(R_SPHERE - h / 2), 0.0, 0.0],
+                      "angular_velocity": [w, 0.0, 0.0]},
+                     {"shape": "ball", "material": "lead", "position": [R_SPHERE - h / 2, 0.0, 0.0],
+                      "angular_velocity": [w, 0.0, 0.0]}]
+    model = build_model(scenario(doc), allow_unstable_dt=True)
+    sim = Simulation(model)
+    sim.initialise()
+    c = sim.contacts_
+    g = int(np.flatnonzero(c.kind != 0)[0])
+    assert abs(abs(c.normal[g, 0]) - 1.0) < 1e-12
+    c.ft[g] = [0.0, 0.1, 0.0]                                # 0.1 N along y, within mu fn = 0.5 N
+    steps = int(round(0.02 / model.time_step.dt))
+    sim.advance(steps)
+    t = steps * model.time_step.dt
+    ft = sim.contacts_.ft[int(np.flatnonzero(sim.contacts_.kind != 0)[0])]
+    assert math.hypot(ft[1], ft[2]) == pytest.approx(0.1, rel=1e-6)
+    assert abs(ft[0]) < 1e-9
+    assert math.atan2(ft[2], ft[1]) == pytest.approx(w * t, rel=1e-6)

@@ -10,11 +10,13 @@ through the origin, fn = en2 kn h.  en2 is the ratio of the energy given back to
 energy stored in a normal impact.  A contact that takes over an existing overlap
 (docs/physics.md, "Hand-overs") starts on the unloading line: `takeover_force`.
 
-Tangential (Eq. 4), incremental.  Before the increment the stored force is turned into
-the new tangent plane with its magnitude kept (the contact frame rotates with the
-bodies: `tangent_plane_force`); then ft -= kt dht, with dht the tangential relative
-displacement of the step (tangential relative velocity times dt), capped by Coulomb's
-mu fn: `tangential_force`.
+Tangential (Eq. 4), incremental.  Before the increment the stored force is turned with
+the contact frame, which rotates with the bodies: into the new tangent plane with its
+magnitude kept (the tilt of the normal: `tangent_plane_force`), then about the new normal
+by the pair's mean spin about it over the step, dt (w_i + w_j) / 2 . n (`spin_about_normal`;
+objectivity: a pair turned rigidly keeps its force and turns it with itself); then
+ft -= kt dht, with dht the tangential relative displacement of the step (tangential
+relative velocity times dt), capped by Coulomb's mu fn: `tangential_force`.
 
 Energy, per contact and per step (trapezoidal work):
 * recoverable elastic energy: normal en2 kn h^2 / 2 (what unloading now would return,
@@ -120,21 +122,37 @@ def tangent_plane_force(tx, ty, tz, nx, ny, nz):
 
 
 @njit(cache=True, _nrt=False, inline="always")
-def tangential_force(tx, ty, tz, nx, ny, nz, vx, vy, vz, dt, kt, mu, fn):
+def spin_about_normal(tx, ty, tz, nx, ny, nz, angle):
+    """t (in the tangent plane of the unit normal n) turned by `angle` (rad) about n:
+    t cos(angle) + (n x t) sin(angle); its magnitude kept."""
+    if angle == 0.0:
+        return tx, ty, tz
+    c = math.cos(angle)
+    s = math.sin(angle)
+    cx = ny * tz - nz * ty
+    cy = nz * tx - nx * tz
+    cz = nx * ty - ny * tx
+    return c * tx + s * cx, c * ty + s * cy, c * tz + s * cz
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def tangential_force(tx, ty, tz, nx, ny, nz, vx, vy, vz, dt, kt, mu, fn, spin):
     """Incremental Coulomb law: the new tangential force (N) and the friction
     dissipation (J) of the step.
 
     t: the stored force (N), n: the new unit normal, v: the relative velocity of the
     contact point (m/s, i's material point less j's), dt: the step (s), kt (N/m), mu,
-    fn: the new normal force (N).  The stored force is first turned into the new
-    tangent plane (tangent_plane_force), then loaded by -kt times the tangential
-    displacement v_t dt and capped at mu fn.  Returns (fx, fy, fz, dissipated): the
+    fn: the new normal force (N), spin: the pair's mean rotation about n over the step
+    (rad, dt (w_i + w_j) / 2 . n).  The stored force is first turned with the contact
+    frame (tangent_plane_force, then spin_about_normal), then loaded by -kt times the
+    tangential displacement v_t dt and capped at mu fn.  Returns (fx, fy, fz, dissipated): the
     work done on the contact (trapezoidal) less the change of the tangential elastic
     energy, 0 while sticking (to rounding), the slip work at the cap.  Without a
     tangential law (kt or mu not positive): no force, nothing dissipated."""
     if not (kt > 0.0 and mu > 0.0):
         return 0.0, 0.0, 0.0, 0.0
     tx, ty, tz, old_mag2 = tangent_plane_force(tx, ty, tz, nx, ny, nz)
+    tx, ty, tz = spin_about_normal(tx, ty, tz, nx, ny, nz, spin)
     vn = vx * nx + vy * ny + vz * nz
     dx = (vx - vn * nx) * dt
     dy = (vy - vn * ny) * dt

@@ -422,8 +422,10 @@ def _apply_contact(geo, law, st, c, g, step, flags, bound, pair_travel, hit):
     vx = (st.vel[i, 0] + wi[1] * riz - wi[2] * riy) - (st.vel[j, 0] + wj[1] * rjz - wj[2] * rjy)
     vy = (st.vel[i, 1] + wi[2] * rix - wi[0] * riz) - (st.vel[j, 1] + wj[2] * rjx - wj[0] * rjz)
     vz = (st.vel[i, 2] + wi[0] * riy - wi[1] * rix) - (st.vel[j, 2] + wj[0] * rjy - wj[1] * rjx)
+    # the pair's mean spin about the normal over the step turns the stored force with it
+    spin = 0.5 * dt * ((wi[0] + wj[0]) * nx + (wi[1] + wj[1]) * ny + (wi[2] + wj[2]) * nz)
     fx, fy, fz, friction = tangential_force(c.ft[g, 0], c.ft[g, 1], c.ft[g, 2], nx, ny, nz, vx, vy, vz, dt,
-                                            law.kt[mi, mj], law.mu[mi, mj], fn)
+                                            law.kt[mi, mj], law.mu[mi, mj], fn, spin)
     c.diss_friction[g] += friction
     c.kind[g] = kind
     c.material[g] = material
