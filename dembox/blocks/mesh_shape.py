@@ -13,9 +13,9 @@ volume: when its hull has more than 10 % more volume, the block carries a warnin
 non-convex rock: dembox uses its hull).  max_vertices: simplification of the core
 (dembox.blocks.simplify), with the swept-volume error in the notes.
 
-Formats.  STL (ASCII or binary) and PLY (ASCII or binary) through trimesh.exchange (no
-processing); OBJ by the reader below ('v x y z' lines, the first three numbers; 'f' lines for
-the enclosed volume only).  Point clouds: .csv (comma or whitespace separated, an optional
+Formats.  OBJ, STL (ASCII or binary) and PLY (ASCII or binary) through the terrain's reader of
+these formats (dembox.terrain.mesh_io.read_raw_mesh: trimesh.exchange for STL and PLY); the
+faces serve the enclosed volume only.  Point clouds: .csv (comma or whitespace separated, an optional
 header line; with a header naming x, y and z those columns, else the first three), .xyz and
 .txt (whitespace or comma separated, the first three columns; extra ones such as colours or
 normals are ignored; '#' comment lines skipped), .ply (its vertices; faces, if any, ignored).
@@ -27,7 +27,6 @@ below the hull's inradius), "max_vertices" (not an integer >= 4).
 """
 from __future__ import annotations
 
-import io
 import re
 from pathlib import Path
 
@@ -51,8 +50,7 @@ def mesh_block(path, radius, scale=1.0, max_vertices=None) -> Block:
         raise BlockError("a mesh file ending in " + ", ".join(MESH_SUFFIXES),
                          f"{path} (suffix '{Path(str(path)).suffix}')")
     p, data, sha = read_file(path)
-    reader = {".obj": _read_obj, ".stl": _read_stl, ".ply": _read_ply_mesh}[suffix]
-    V, tris, where = reader(data, p)
+    V, tris, where = _read_mesh(data, p)
     del data
     if len(V) == 0:
         raise BlockError("a mesh with vertices", f"{p}: no vertices")
@@ -84,7 +82,7 @@ def points_block(path, radius, scale=1.0, max_vertices=None) -> Block:
                          f"{path} (suffix '{Path(str(path)).suffix}')")
     p, data, sha = read_file(path)
     if suffix == ".ply":
-        V, _, where = _read_ply_mesh(data, p)
+        V, _, where = _read_mesh(data, p)
     else:
         V, where = _read_table(data, p)
     del data
@@ -114,120 +112,22 @@ def _closed_volume(V: np.ndarray, tris: np.ndarray) -> float | None:
     return vol if vol > 0.0 else None
 
 
-def _fan(faces) -> np.ndarray:
-    """Triangles of polygon loops (fan from the first corner)."""
-    if faces is None:
-        return np.zeros((0, 3), np.int64)
-    if isinstance(faces, np.ndarray) and faces.dtype != object and faces.ndim == 2:
-        F = faces.astype(np.int64)
-        if F.shape[1] < 3:
-            return np.zeros((0, 3), np.int64)
-        return np.concatenate([F[:, [0, k, k + 1]] for k in range(1, F.shape[1] - 1)]) if len(F) else \
-            np.zeros((0, 3), np.int64)
-    out = []
-    for f in faces:
-        f = np.asarray(f, dtype=np.int64).ravel()
-        out.extend((f[0], f[k], f[k + 1]) for k in range(1, len(f) - 1))
-    return np.asarray(out, dtype=np.int64).reshape(-1, 3)
-
-
-# --------------------------------------------------------------------------- OBJ
-_NUM = r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|[+-]?(?:nan|inf|infinity)"
-
-
-def _read_obj(data: bytes, p: str):
-    text = data.decode("utf-8", errors="replace").replace("\r\n", "\n").replace("\r", "\n")
-    verts: list[tuple[float, float, float]] = []
-    vline: list[int] = []
-    polys: list[list[int]] = []
-    for ln, raw in enumerate(text.split("\n"), start=1):
-        line = raw.split("#", 1)[0].strip()
-        if not line:
-            continue
-        parts = line.split(None, 1)
-        head, rest = parts[0], (parts[1] if len(parts) > 1 else "")
-        if head == "v":
-            tok = rest.split()
-            try:
-                xyz = tuple(float(t) for t in tok[:3])
-            except ValueError:
-                xyz = ()
-            if len(xyz) != 3 or not all(re.fullmatch(_NUM, t, re.I) for t in tok[:3]):
-                raise BlockError("'v x y z' vertex lines (numbers)", f"{p} line {ln}: '{raw.strip()}'")
-            verts.append(xyz)
-            vline.append(ln)
-        elif head == "f":
-            idx = []
-            for t in rest.split():
-                try:
-                    i = int(t.split("/")[0])
-                except ValueError:
-                    raise BlockError("'f i j k ...' face lines (integer vertex indices)",
-                                     f"{p} line {ln}: '{raw.strip()}'") from None
-                idx.append(i - 1 if i > 0 else len(verts) + i)
-            if len(idx) >= 3:
-                polys.append(idx)
-    V = np.asarray(verts, dtype=np.float64).reshape(-1, 3)
-    tris = _fan(polys)
-    if len(tris) and (tris.min() < 0 or tris.max() >= len(V)):
-        tris = np.zeros((0, 3), np.int64)          # bad indices: no enclosed volume (vertices still used)
-    return V, tris, lambda i: f"vertex {i} (line {vline[i]})"
-
-
-# --------------------------------------------------------------------------- STL
-def _read_stl(data: bytes, p: str):
-    from trimesh.exchange import stl
-
-    binary = False
-    if len(data) >= 84:
-        n = int.from_bytes(data[80:84], "little")
-        binary = 84 + 50 * n == len(data)
-    if not binary and data.lstrip()[:5].lower() != b"solid":
-        raise BlockError("a readable STL file (ASCII, starting with 'solid', or binary: 84 + 50 x n bytes for "
-                         "the n facets its header counts)", f"{p}: {len(data)} bytes")
-    try:
-        d = stl.load_stl(io.BytesIO(data))
-    except Exception as e:
-        raise BlockError("a readable STL file (ASCII or binary)", f"{p}: {type(e).__name__}: {e}") from None
-    V = np.asarray(d.get("vertices", np.zeros((0, 3))), dtype=np.float64).reshape(-1, 3)
-    F = np.asarray(d.get("faces", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
-    if binary:
-        return V, F, lambda i: f"facet {i // 3} vertex {i % 3}"
-    text = data.decode("utf-8", errors="replace")
-    starts = [m.start() for m in re.finditer(r"^\s*vertex\b", text, re.M)]
-
-    def where(i: int) -> str:
-        ln = text.count("\n", 0, starts[i]) + 1 if i < len(starts) else 0
-        return f"facet {i // 3} vertex {i % 3} (line {ln})"
-    return V, F, where
-
-
-# --------------------------------------------------------------------------- PLY
-def _read_ply_mesh(data: bytes, p: str):
-    from trimesh.exchange import ply
+def _read_mesh(data: bytes, p: str):
+    """(vertices, triangles, where of a vertex) of a mesh file's bytes: the terrain's reader
+    of these formats (dembox.terrain.mesh_io.read_raw_mesh), its errors as BlockErrors."""
+    from ..terrain.errors import TerrainError
+    from ..terrain.mesh_io import read_raw_mesh
 
     try:
-        d = ply.load_ply(io.BytesIO(data))
-    except Exception as e:
-        raise BlockError("a readable PLY file (ASCII or binary)", f"{p}: {type(e).__name__}: {e}") from None
-    V = np.asarray(d.get("vertices", np.zeros((0, 3))), dtype=np.float64).reshape(-1, 3)
-    tris = _fan(d.get("faces"))
-    if len(tris) and (tris.min() < 0 or tris.max() >= len(V)):
-        tris = np.zeros((0, 3), np.int64)
-    end = data.find(b"end_header")
-    if end >= 0 and b"format ascii" in data[:end]:
-        header_lines = data[:end].count(b"\n") + 1
-        # elements before 'vertex' in the header shift its lines
-        before = 0
-        for m in re.finditer(rb"^element\s+(\S+)\s+(\d+)", data[:end], re.M):
-            if m.group(1) == b"vertex":
-                break
-            before += int(m.group(2))
-        return V, tris, lambda i: f"vertex {i} (line {header_lines + before + i + 1})"
-    return V, tris, lambda i: f"vertex {i}"
+        raw = read_raw_mesh(data, p)
+    except TerrainError as e:
+        raise BlockError(e.expected, e.found, "file") from None
+    return np.asarray(raw.vertices, np.float64), np.asarray(raw.triangles, np.int64), raw.vertex_where
 
 
 # --------------------------------------------------------------------------- CSV / XYZ / TXT
+_NUM = r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|[+-]?(?:nan|inf|infinity)"
+
 def _read_table(data: bytes, p: str):
     """(points (n, 3), where) of a text table: x y z in the first three columns (or those a
     header names x, y, z)."""

@@ -64,6 +64,7 @@ class RawMesh:
     chunk_names: list = field(default_factory=lambda: [()])   # per chunk: names in mapping precedence
     vertex_where: Callable[[int], str] = lambda i: f"vertex {i}"
     face_where: Callable[[int], str] = lambda f: f"face {f}"
+    no_face: str = "no face"              # how the format says it has none (a surface needs one)
 
 
 # --------------------------------------------------------------------------- entry
@@ -78,15 +79,22 @@ def read_mesh(path, *, name: str, material: str, radius: float, materials=None, 
     """
     p = os.fspath(path)
     suffix = Path(p).suffix.lower()
-    readers = {".obj": _read_obj, ".stl": _read_stl, ".ply": _read_ply}
-    if suffix not in readers:
+    if suffix not in SUFFIXES:
         raise TerrainError("a mesh file ending in " + ", ".join(SUFFIXES), f"{p} (suffix '{Path(p).suffix}')")
     data = read_bytes(p)
     sha = hashlib.sha256(data).hexdigest()
-    raw = readers[suffix](data, p)
+    raw = read_raw_mesh(data, p)
     del data
     return _surface(raw, p, sha, name=name, material=material, radius=radius, materials=materials or {},
                     scale=scale, orientation=orientation, position=position)
+
+
+def read_raw_mesh(data: bytes, p: str) -> RawMesh:
+    """The vertices and triangles of the bytes of mesh file `p` (OBJ, STL or PLY by its
+    suffix), as in the file, with where each came from; TerrainError for a file that cannot
+    be parsed.  The one reader of these formats: dembox.blocks reads its meshes with it too."""
+    readers = {".obj": _read_obj, ".stl": _read_stl, ".ply": _read_ply}
+    return readers[Path(p).suffix.lower()](data, p)
 
 
 def _surface(raw: RawMesh, p: str, sha: str, *, name, material, radius, materials, scale, orientation,
@@ -94,7 +102,7 @@ def _surface(raw: RawMesh, p: str, sha: str, *, name, material, radius, material
     v = np.asarray(raw.vertices, dtype=np.float64)
     t = np.asarray(raw.triangles, dtype=np.int64)
     if t.shape[0] == 0:
-        raise TerrainError("a mesh with at least one face", f"{p}: no face ({v.shape[0]} vertices)")
+        raise TerrainError("a mesh with at least one face", f"{p}: {raw.no_face} ({v.shape[0]} vertices)")
     bad = ~np.isfinite(v).all(axis=1)
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
@@ -346,8 +354,10 @@ def _read_obj(data: bytes, p: str) -> RawMesh:
 
     # faces: 'f i j k ...', each index possibly i/t/n
     nf = len(flines)
-    if nf == 0:
-        raise TerrainError("a mesh with at least one face ('f' line)", f"{p}: no 'f' line ({nv} vertices)")
+    if nf == 0:                                         # vertices only (a block needs no more)
+        return RawMesh(vertices=verts, triangles=np.zeros((0, 3), np.int64), face=np.zeros(0, np.int64),
+                       chunk=np.zeros(0, np.int64), vertex_where=lambda i: f"vertex {i} (line {vline(i)})",
+                       no_face="no 'f' line")
     joined = _SLASH.sub("", "\n".join(flines))
     lens = _tokens_per_line(joined, nf)
     if (lens < 3).any():
