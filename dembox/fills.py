@@ -131,9 +131,8 @@ def place(fill: FillSpec, container: ContainerSpec, members, density: float
     if isinstance(members, ShapeSpec):
         members = fill_members(fill, container, [members], density)
     shape = members.shapes[0]
-    mass = density * float(np.mean(members.volumes())) if len(members.kind) else density * shape.volume
-    if members.uniform:
-        mass = density * shape.volume
+    mixed = not members.uniform and len(members.kind)
+    mass = density * (float(np.mean(members.volumes())) if mixed else shape.volume)
     if fill.type == "ordered":
         layout, sites, rots = _ordered_sites(fill, container, shape, mass, members)
     else:
@@ -328,20 +327,24 @@ def _placed(scenario, fill, placed):
     return place_fill(scenario, fill)
 
 
+def body_shape(bd: BodySpec, base: dict, own=None) -> tuple[str, "shp.Shape"]:
+    """(shape name, Shape) of a free body as the model holds it: its own shape (own: the
+    Placement's shapes, a jointed fill's blocks), or base[bd.shape] (the scenario's shapes,
+    built) at its scale, named "<shape>@<body>" when scaled (a fill's sizes)."""
+    if bd.scale != 1.0:
+        name = f"{bd.shape}@{bd.name}"
+        return name, shp.scaled_shape(base[bd.shape], bd.scale, name)
+    if own and bd.shape in own:
+        return bd.shape, own[bd.shape]
+    return bd.shape, base[bd.shape]
+
+
 def body_shapes_of(scenario, bodies, own=None) -> list:
-    """The Shape of each BodySpec as the model builds it (its scale applied; own: the
-    Placement's shapes of the bodies that have their own)."""
-    cache: dict = {}
-    out = []
-    for bd in bodies:
-        if own and bd.shape in own and bd.scale == 1.0:
-            out.append(own[bd.shape])
-            continue
-        if bd.shape not in cache:
-            cache[bd.shape] = shape_of(scenario.shapes[bd.shape])
-        s = cache[bd.shape]
-        out.append(s if bd.scale == 1.0 else shp.scaled_shape(s, bd.scale, f"{bd.shape}@{bd.name}"))
-    return out
+    """The Shape of each BodySpec as the model builds it (body_shape; own: the Placement's
+    shapes of the bodies that have their own)."""
+    base = {n: shape_of(scenario.shapes[n]) for n in {bd.shape for bd in bodies}
+            if not (own and n in own) and n in scenario.shapes}
+    return [body_shape(bd, base, own)[1] for bd in bodies]
 
 
 def measure_scenario_fill(scenario, fill, placed=None, own=None) -> dict:

@@ -412,16 +412,11 @@ def build_model(scenario, *, allow_unstable_dt: bool | None = None) -> Model:
 
     body_shapes, names, shape_names, mats, pos, quat, vel, angvel = [], [], [], [], [], [], [], []
     masses, inertias = [], []
+    from .fills import body_shape
     for b in placement.bodies:
-        shape_name = b.shape
-        if b.shape in derived and b.scale == 1.0:
-            s = derived[b.shape]
-        elif b.scale != 1.0:             # a fill's sizes: the shape at the body's own size
-            shape_name = f"{b.shape}@{b.name}"
-            s = shp.scaled_shape(shape_cache[b.shape], b.scale, shape_name)
+        shape_name, s = body_shape(b, shape_cache, placement.shapes)
+        if shape_name not in shape_cache:
             derived[shape_name] = s
-        else:
-            s = shape_cache[b.shape]
         rho = scenario.materials[b.material].density
         body_shapes.append(s)
         names.append(b.name)
