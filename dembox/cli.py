@@ -431,16 +431,18 @@ def export(runfile, vtk_dir, shp_path, every, times, detail, quiet):
             sc = parse_stored_scenario(run.scenario_text, str(run.attrs.get("source", runfile)))
         except ScenarioError as exc:
             _fail(f"{runfile}: the scenario it holds: {exc}")
+        removed = removal_stages(sc)
+        stages = sc.run_stages()
+        nstages = len(stages)
+        dt = run.attrs.get("dt")
+        steps = np.rint(t[rows] / float(dt)).astype(np.int64) if dt else np.zeros(len(rows), np.int64)
+        ends = (np.asarray(run.series("stages")["end_step"], np.int64)
+                if "stages" in run.series_groups and run.rows("stages") else np.zeros(0, np.int64))
+        stage_of_row = np.minimum(stage_of_steps(steps, ends), nstages - 1)
         if shp_path is not None:
             from .analysis.rockable import export_rockable
-            from .analysis.series import stage_of_steps as _stage_of_steps
-            stages = sc.run_stages()
-            dt_run = run.attrs.get("dt")
-            ends = (np.asarray(run.series("stages")["end_step"], np.int64)
-                    if "stages" in run.series_groups and run.rows("stages") else np.zeros(0, np.int64))
-            step = np.rint(t[rows[-1:]] / float(dt_run)).astype(np.int64) if dt_run else np.zeros(1, np.int64)
-            k_stage = int(min(_stage_of_steps(step, ends)[0], len(stages) - 1))
-            gone = {n for n, k in removal_stages(sc).items() if k <= k_stage}
+            k_stage = int(stage_of_row[-1])
+            gone = {n for n, k in removed.items() if k <= k_stage}
             try:
                 written_shp, conf, notes = export_rockable(run, shp_path, rows[-1], gravity=stages[k_stage].gravity,
                                                            absent=gone)
@@ -451,18 +453,11 @@ def export(runfile, vtk_dir, shp_path, every, times, detail, quiet):
             click.echo(f"Rockable: {written_shp} and {conf} (t = {t[rows[-1]]:.6g} s)")
         if vtk_dir is None:
             return
-        removed = removal_stages(sc)
         # the supports stored as bodies (/model/supports) by index; terrains go to their own files
         stored = run.model["supports"]["name"]
         stored = str(stored).split("\n") if str(stored) else []
         tnames = set(run.terrain_names)
         names = list(stored)
-        nstages = len(sc.run_stages())
-        dt = run.attrs.get("dt")
-        steps = np.rint(t[rows] / float(dt)).astype(np.int64) if dt else np.zeros(len(rows), np.int64)
-        ends = (np.asarray(run.series("stages")["end_step"], np.int64)
-                if "stages" in run.series_groups and run.rows("stages") else np.zeros(0, np.int64))
-        stage_of_row = np.minimum(stage_of_steps(steps, ends), nstages - 1)
         sets = {int(k): [i for i, n in enumerate(names) if removed.get(n, nstages) > k and n not in tnames]
                 for k in sorted(set(int(x) for x in stage_of_row))}
         terrain_stages = {n: removed.get(n, nstages) for n in run.terrain_names}
