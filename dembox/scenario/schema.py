@@ -454,18 +454,12 @@ def _known(what: str, name: str, table: dict) -> str:
 
 def _type_of(ctx: _Ctx, t: dict, p: str, types: tuple[str, ...],
              keys_by_type: dict[str, tuple[str, ...]]) -> str:
-    expected = "one of " + ", ".join(f'"{x}"' for x in types)
     if "type" not in t:  # a misspelt "type" is reported as such, not as missing
         union: list[str] = []
         for ks in keys_by_type.values():
             union += [k for k in ks if k not in union]
         _check_keys(ctx, t, tuple(union), p)
-    typ = _require(ctx, t, "type", p, expected)
-    if not isinstance(typ, str) or typ not in types:
-        close = difflib.get_close_matches(typ, types, n=1) if isinstance(typ, str) else []
-        hint = f" (did you mean '{close[0]}'?)" if close else ""
-        raise ctx.err(f"{p}.type", expected + hint, _describe(typ))
-    return typ
+    return _type_of_key(ctx, t, p, "type", types)
 
 
 def _box_size(ctx: _Ctx, t: dict, p: str) -> tuple[tuple[float, float, float], float]:
@@ -1011,14 +1005,8 @@ def _parse_fills(ctx: _Ctx, doc: dict, sim: Simulation, shapes: dict, materials:
             out.append(spec)
             first += spec.count
             continue
-        cname = _string(ctx, _require(ctx, t, "container", p, "the name of a container"),
-                        f"{p}.container", "the name of a container")
-        if cname not in containers:
-            listed = ", ".join(f"'{c}'" for c in containers) or "none defined"
-            close = difflib.get_close_matches(cname, list(containers), n=1)
-            hint = f" (did you mean '{close[0]}'?)" if close else ""
-            raise ctx.err(f"{p}.container", "the name of a container (a [[supports]] box with "
-                          f"walls): {listed}{hint}", f"'{cname}'")
+        cname = _container_name(ctx, _require(ctx, t, "container", p, "the name of a container"),
+                                f"{p}.container", containers)
         container = containers[cname]
         names, fractions, fractions_by = _fill_shapes(ctx, t, p, shapes)
         shape = names[0]
@@ -1102,6 +1090,18 @@ def _parse_fills(ctx: _Ctx, doc: dict, sim: Simulation, shapes: dict, materials:
         out.append(spec)
         first += n
     return tuple(out)
+
+
+def _container_name(ctx: _Ctx, v: Any, key: str, containers: dict) -> str:
+    """The name of a defined container (a [[supports]] box with walls), or the error listing them."""
+    cname = _string(ctx, v, key, "the name of a container")
+    if cname not in containers:
+        listed = ", ".join(f"'{c}'" for c in containers) or "none defined"
+        close = difflib.get_close_matches(cname, list(containers), n=1)
+        hint = f" (did you mean '{close[0]}'?)" if close else ""
+        raise ctx.err(key, f"the name of a container (a [[supports]] box with walls): {listed}{hint}",
+                      f"'{cname}'")
+    return cname
 
 
 def _claim_names(ctx: _Ctx, p: str, name: str, n: int, taken: set) -> None:
@@ -1230,10 +1230,7 @@ def _parse_jointed(ctx: _Ctx, t: dict, p: str, i: int, name: str, sim: Simulatio
                       "size, position, orientation), not both", "both" if "container" in t else MISSING)
     cname, region = "", None
     if "container" in t:
-        cname = _string(ctx, t["container"], f"{p}.container", "the name of a container")
-        if cname not in containers:
-            listed = ", ".join(f"'{c}'" for c in containers) or "none defined"
-            raise ctx.err(f"{p}.container", f"the name of a container: {listed}", f"'{cname}'")
+        cname = _container_name(ctx, t["container"], f"{p}.container", containers)
         c = containers[cname]
         centre, quat, size = c.position, c.orientation, c.size
     else:
