@@ -16,13 +16,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import polytope
+from ..errors import PartError
 
 #: a closed mesh whose convex hull has more than this much more volume (relative) is
 #: reported as strongly non-convex
 NONCONVEX_WARNING = 0.10
 
 
-class BlockError(ValueError):
+class BlockError(PartError):
     """A block source (file or generator parameters) that cannot be used.
 
     key:      the shape-table key at fault, relative to [shapes.<name>]: "file", "radius",
@@ -30,15 +31,6 @@ class BlockError(ValueError):
     expected: what a valid input looks like
     found:    what was given instead, naming the file and the place in it (line, vertex)
     """
-
-    def __init__(self, expected: str, found: str, key: str = "file"):
-        self.key = str(key)
-        self.expected = str(expected)
-        self.found = str(found)
-        super().__init__(f"expected {self.expected}, found {self.found}")
-
-    def __reduce__(self):
-        return (type(self), (self.expected, self.found, self.key))
 
 
 @dataclass(frozen=True, eq=False)

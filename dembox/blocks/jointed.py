@@ -32,6 +32,8 @@ import numbers
 from dataclasses import dataclass
 
 import numpy as np
+
+from ..errors import PartError
 from scipy.spatial import ConvexHull, HalfspaceIntersection
 
 from . import polytope
@@ -63,21 +65,14 @@ CORE_MARGIN = 1e-6
 
 
 # --------------------------------------------------------------------------- errors
-class JointError(ValueError):
+class JointError(PartError):
     """A joint set or region that cannot be cut.
 
     ``key`` is relative to the fill table (``joints[1].spacing``, ``region.size``,
     ``min_volume`` ...); ``str(e) == f"{key}: expected {expected}, found {found}"``.
     """
 
-    def __init__(self, expected: str, found: str, key: str):
-        self.expected = str(expected)
-        self.found = str(found)
-        self.key = str(key)
-        super().__init__(f"{self.key}: expected {self.expected}, found {self.found}")
-
-    def __reduce__(self):
-        return (type(self), (self.expected, self.found, self.key))
+    KEY_IN_MESSAGE = True
 
 
 # --------------------------------------------------------------------------- data

@@ -8,8 +8,10 @@ face, vertex, cell row/col), so the message stands on its own outside a scenario
 """
 from __future__ import annotations
 
+from ..errors import PartError
 
-class TerrainError(ValueError):
+
+class TerrainError(PartError):
     """A terrain or raster file that cannot be used.
 
     key:      the support key it is about, relative to the support ("file", "material_file",
@@ -17,15 +19,6 @@ class TerrainError(ValueError):
     expected: what a valid input looks like
     found:    what the file holds instead, with the file name and the place in it
     """
-
-    def __init__(self, expected: str, found: str, key: str = "file"):
-        self.key = str(key)
-        self.expected = str(expected)
-        self.found = str(found)
-        super().__init__(f"expected {self.expected}, found {self.found}")
-
-    def __reduce__(self):
-        return (type(self), (self.expected, self.found, self.key))
 
 
 def read_bytes(path, key: str = "file") -> bytes:
