@@ -13,8 +13,12 @@ __version__ = "0.1.0"
 #: away that it is behind (polyhedra with close faces, bevelled bricks; boxes and the
 #: paper's plain bricks are unchanged bit for bit: tests/test_bit_identity.py); 4: the
 #: stored tangential force of a contact turns with the pair's mean spin about the contact
-#: normal (objectivity; docs/physics.md, "Contact law"), not only with the normal's tilt.
-PHYSICS_VERSION = 4
+#: normal (objectivity; docs/physics.md, "Contact law"), not only with the normal's tilt;
+#: 5: the normal force applied at the steps where an impact starts, turns from loading to
+#: unloading or opens is corrected for where the event falls within the step (restitution
+#: exact to the step's phase; docs/physics.md, "Impacts within the steps"), and
+#: [simulation] handover chooses how a take-over starts.
+PHYSICS_VERSION = 5
 
 # A process started by one of ours (a worker of a study, of Dask) inherits the kernel cache
 # directory that dembox.engine chose (NUMBA_CACHE_DIR under ~/.cache/dembox/numba/<hash>);

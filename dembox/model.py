@@ -41,18 +41,24 @@ Geometry = namedtuple("Geometry", [
     "body_mesh", "mesh_grid_origin", "mesh_grid_cell", "mesh_cell_base", "mesh_cell_keys", "mesh_cell_start",
     "mesh_cell_face", "shape_face_edges", "shape_edge_face", "shape_edge_flags", "shape_vertex_face",
     "shape_vertex_flags", "edge_opposite", "shape_face_material"])
-Law = namedtuple("Law", ["kn", "en2", "kt", "mu"])
+#: the contact law, material x material tables of kn (N/m), en2, kt (N/m), mu, and
+#: handover_loading: a take-over starts from zero force (True) or on the unloading line
+Law = namedtuple("Law", ["kn", "en2", "kt", "mu", "handover_loading"], defaults=(False,))
 State = namedtuple("State", [
     "pos", "quat", "vel", "angvel", "angvel_half", "angmom", "acc", "angacc", "force", "torque",
     "rot", "world_vertices", "world_normals"])
 #: contact groups: one per vertex of a body near another body, one per close edge pair
 #: (topology from the Verlet list, force history, this step's force, cumulative dissipation,
 #: the gap bound of the skipping, the cumulative elastic energy added by take-overs, the
-#: material of j's side of the last contact when j is a terrain surface, -1 otherwise)
+#: material of j's side of the last contact when j is a terrain surface, -1 otherwise).
+#: fn is the normal law's force (its history), fn_applied the normal force the step
+#: applied (fn with the correction of an impact's start, turn or opening within the step,
+#: contact_law.normal_step), overlap_prev the overlap of the step before the last
+#: (the virtual, negative one after a contact's first step)
 Contacts = namedtuple("Contacts", [
     "body_i", "body_j", "key", "side", "vertex", "other", "feat_start", "feat_stop",
     "kind", "fn", "ft", "overlap", "point", "normal", "force", "diss_normal", "diss_friction", "gap_ref",
-    "added_handover", "material"])
+    "added_handover", "material", "fn_applied", "overlap_prev"])
 #: the candidate features of the other body listed for each vertex group
 Features = namedtuple("Features", ["ftype", "findex"])
 #: the contact groups in blocks of one (body_i, body_j) each (the groups are sorted by
@@ -347,8 +353,9 @@ def surface_tables(body_shapes, feats, surfaces) -> dict:
             "shape_face_material": face_material}
 
 
-def build_law(interactions, mat_index: dict) -> Law:
-    """Material x material tables of kn, en2, kt = kt_kn * kn and mu (zeros where no pair is given)."""
+def build_law(interactions, mat_index: dict, handover: str = "unloading") -> Law:
+    """Material x material tables of kn, en2, kt = kt_kn * kn and mu (zeros where no pair
+    is given); handover: [simulation] handover ("unloading" or "loading")."""
     nmat = len(mat_index)
     kn = np.zeros((nmat, nmat))
     en2 = np.ones((nmat, nmat))
@@ -361,7 +368,7 @@ def build_law(interactions, mat_index: dict) -> Law:
             en2[x, y] = it.en2
             kt[x, y] = it.kt_kn * it.kn
             mu[x, y] = it.mu
-    return Law(kn=kn, en2=en2, kt=kt, mu=mu)
+    return Law(kn=kn, en2=en2, kt=kt, mu=mu, handover_loading=handover == "loading")
 
 
 def shape_from_spec(spec) -> "shp.Shape":
@@ -473,7 +480,7 @@ def build_model(scenario, *, allow_unstable_dt: bool | None = None) -> Model:
         # (a terrain surface is open, even a closed mesh: it need not be convex)
         body_closed=np.array([s.nf >= 4 and s.kind != "surface" for s in body_shapes], np.bool_), **feats)
 
-    law = build_law(scenario.interactions, mat_index)
+    law = build_law(scenario.interactions, mat_index, scenario.simulation.handover)
 
     shapes_all = dict(shape_cache)
     shapes_all.update(derived)
@@ -534,7 +541,7 @@ def decide_time_step(scenario, geometry: Geometry, law: Law, body_shapes, mat_in
     for st in scenario.stages:
         if not st.overridden:
             continue
-        st_law = build_law(st.interactions, mat_index)
+        st_law = build_law(st.interactions, mat_index, sim.handover)
         if np.array_equal(st_law.kn, law.kn) and np.array_equal(st_law.kt, law.kt):
             continue
         lim = critical_step(geometry, st_law, body_shapes)

@@ -54,7 +54,7 @@ STATE_UNITS = {"pos": "m", "quat": "1", "vel": "m/s", "angvel": "rad/s", "angmom
 CONTACT_UNITS = {"body_i": "1", "body_j": "1", "key": "1", "side": "1", "vertex": "1", "other": "1",
                  "feat_start": "1", "feat_stop": "1", "kind": "1", "fn": "N", "ft": "N", "overlap": "m",
                  "point": "m", "normal": "1", "force": "N", "diss_normal": "J", "diss_friction": "J", "gap_ref": "m",
-                 "added_handover": "J", "material": "1"}
+                 "added_handover": "J", "material": "1", "fn_applied": "N", "overlap_prev": "m"}
 
 
 class RunError(Exception):

@@ -79,7 +79,7 @@ def plan_stages(scenario, model) -> list[StagePlan]:
     dt = model.time_step.dt
     out = []
     for st in scenario.run_stages():
-        law = build_law(st.interactions, mat_index) if scenario.stages else model.law
+        law = build_law(st.interactions, mat_index, scenario.simulation.handover) if scenario.stages else model.law
         rest = st.until == "rest"
         steps = _steps(st.duration if not rest else st.max_duration, dt)
         out.append(StagePlan(spec=st, law=law, gravity=np.asarray(st.gravity, float), steps=steps,

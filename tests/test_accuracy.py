@@ -38,14 +38,16 @@ def test_restitution_study_on_a_sphere_converges_to_en2(tmp_path):
         assert float(ds["restitution_reference"]) == 0.53
         assert list(ds["value"].values) == [0.1, 0.05, 0.02]          # coarse to fine
         err = ds["error"].values
-        assert err[0] > err[1] > err[2] and err[2] < 1e-3             # -> en2 as dt -> 0
+        # the touch within a step, the turn and the opening corrected (docs/physics.md,
+        # "Impacts within the steps"): en2 to 1e-4 at each step (measured <= 2e-5; before
+        # physics version 5, 1.2e-2 at 0.1)
+        assert np.all(err < 1e-4)
         assert np.allclose(ds["error"].values, np.abs(ds["restitution"].values - 0.53) / 0.53)
         assert ds["wall_time"].attrs["units"] == "s" and np.all(ds["wall_time"].values > 0)
         assert np.all(ds["stepping_time"].values <= ds["wall_time"].values)
         assert ds["dt"].attrs["units"] == "s" and ds["error"].attrs["units"] == "1"
         assert np.allclose(ds["dt_fraction"].values, [0.1, 0.05, 0.02], rtol=0.05)   # rounded to the snapshots
         assert not ds["is_reference"].values.any()
-        assert float(ds["observed_order"]) > 0.5
     png = out.with_suffix(".png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # a second time: nothing is run again

@@ -44,8 +44,10 @@ def test_unloading_branch_is_the_line_through_the_origin_of_slope_en2_kn():
     assert fn3 == pytest.approx(EN2 * KN * 0.6e-3 + KN * 0.2e-3, rel=REL)
     # equal overlaps count as loading (no jump onto the unloading line)
     assert normal_force(fn1, 1.0e-3, 1.0e-3, KN, EN2) == fn1
-    # a take-over starts on the unloading line
-    assert takeover_force(0.7e-3, KN, EN2) == pytest.approx(EN2 * KN * 0.7e-3, rel=REL)
+    # a take-over starts on the unloading line ([simulation] handover = "unloading"), or
+    # from zero force ("loading")
+    assert takeover_force(0.7e-3, KN, EN2, False) == pytest.approx(EN2 * KN * 0.7e-3, rel=REL)
+    assert takeover_force(0.7e-3, KN, EN2, True) == 0.0
 
 
 def test_normal_elastic_energy_is_the_integral_of_the_unloading_force():

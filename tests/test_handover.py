@@ -179,18 +179,20 @@ def test_checkpoint_without_takeover_terms_restores():
 
 def test_corner_hops_in_an_aligned_column_add_and_remove_the_same_energy():
     """20 bricks stacked exactly aligned (corners on corners, docs/physics.md "Hand-overs"):
-    once settled (0.3 s), the corner contacts keep hopping between the two vertices'
+    once settled (0.5 s), the corner contacts keep hopping between the two vertices'
     groups; each hop is a take-over and a hand-back, so over the next 0.6 s the net added
     energy does not grow and the dissipation stays at the scale of the column's rocking
-    (its kinetic energy, about 1e-8 J; measured 2e-8 J), where booking every hop as a
-    loading from zero and an opening dissipated the hopping contacts' elastic energy
-    each time.  The budget closes to 1e-4 of the column's 0.1 J potential energy."""
+    (its kinetic energy, 2e-7 to 4e-7 J at physics version 5, 1e-8 J before; measured
+    2.4e-7 J, 2e-8 J before), where booking every hop as a loading from zero and an
+    opening dissipated the hopping contacts' elastic energy each time (about 1e-3 J in
+    0.3 s while the column settles).  The budget closes to 1e-4 of the column's 0.1 J
+    potential energy."""
     from test_extreme import _column
     sim = simulation(_column(20, 0.0))
-    sim.advance(int(round(0.3 / sim.dt)))
+    sim.advance(int(round(0.5 / sim.dt)))
     e1 = sim.energies()
     sim.advance(int(round(0.6 / sim.dt)))
     e2 = sim.energies()
     assert abs(e2["added"] - e1["added"]) <= 1e-9
-    assert 0.0 <= e2["dissipated"] - e1["dissipated"] < 1e-7
+    assert 0.0 <= e2["dissipated"] - e1["dissipated"] < 1e-6
     assert abs(e2["total"] - sim.initial_energy["total"]) < 1e-4 * abs(e2["potential"])

@@ -71,10 +71,154 @@ def normal_force(fn_old, h_old, h_new, kn, en2):
     return en2 * kn * h_new
 
 
+# ---------------------------------------------------------------- the law within the steps
+
 @njit(cache=True, _nrt=False, inline="always")
-def takeover_force(h, kn, en2):
+def _root_nearest(a2, a1, a0, guess):
+    """The root of a2 x^2 + a1 x + a0 = 0 nearest to guess (the linearised root); guess
+    when there is no real root or a2 is 0."""
+    disc = a1 * a1 - 4.0 * a2 * a0
+    if a2 == 0.0 or disc < 0.0:
+        return guess
+    q = -0.5 * (a1 + math.copysign(math.sqrt(disc), a1))     # the stable pair of roots
+    r1 = q / a2
+    r2 = a0 / q if q != 0.0 else r1
+    return r1 if abs(r1 - guess) <= abs(r2 - guess) else r2
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def entry_force(fn, h, h_before):
+    """The force (N) applied at a contact's first step, fn = kn h on the law (h its overlap,
+    h_before < 0 the overlap the approach gives one step earlier): fn (1 + s) / 2, s =
+    h / (h - h_before) the fraction of the step spent in contact, so that the step's kick
+    does the work of a contact that started within it (docs/physics.md, "Impacts within
+    the steps")."""
+    s = h / (h - h_before)
+    return 0.5 * (1.0 + s) * fn
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def entry_residual(fn, fn_old, applied_old, h_prev, h_old, h, kn):
+    """The force (N) applied at a contact's second step when it still loads (fn on the
+    law): fn plus what the first step's correction (entry_force, from the step before's
+    relative velocity) missed of the entry's energy balance once this step's overlap h is
+    known.  h_prev < 0: the first step's h_before; h_old, fn_old, applied_old: its
+    overlap, law force and applied force.  Bounded by the first step's correction, and
+    made only while the approach goes on at about the same rate (this step's overlap
+    change within a factor 2 of the first's): the first step's correction assumed it."""
+    d_old = h_old - h_prev
+    d_new = h - h_old
+    deviation = applied_old - fn_old
+    residual = 0.5 * kn * h_old * h_prev - 0.5 * deviation * (d_old + d_new)
+    if not (0.5 * d_old <= d_new <= 2.0 * d_old):
+        return fn
+    extra = residual / d_new
+    limit = abs(deviation)
+    return fn + min(max(extra, -limit), limit)
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def reversal_force(fn, fn_old, applied_old, h_prev, h_old, h, kn, en2, min_response):
+    """The force (N) applied at the step where the overlap first shrinks after growing
+    (h < h_old >= h_prev): the unloading line's fn = en2 kn h plus the correction that
+    gives the contact the energy it would have had had it turned at its true peak, inside
+    the last step, instead of at the sample h_old.
+
+    The step's kinematics stand in for the masses: h_prev, h_old, h are the last three
+    overlaps, applied_old the force applied at h_old (the overlap's second difference
+    is -dt^2 applied_old / m: m, the contact's apparent mass, includes whatever shares
+    the body).  From them the contact's discrete energy at h_old (velocity-Verlet's
+    invariant m u_- u_+ / 2 + the loading potential), hence the peak h_peak the loading
+    line would have reached, and the correction that makes the invariant drop by
+    exactly the loss of a turn at h_peak, (loading potential - en2 kn h_peak^2 / 2).
+    fn_old: the law's force at h_old (on the loading line).  The correction is bounded
+    by the drop of the force at the turn, D = fn_old - en2 kn h_old: within [-2 D, D].
+
+    Only an impact is corrected, a turn that the contact's own force drives: the
+    overlap's second difference must be at least half of what this force alone does to
+    the pair, min_response = dt^2 (1/m_i + 1/m_j) per newton (the smallest response: a
+    lever arm only adds to it).  A contact at rest, whose overlap the other forces on
+    the bodies move back and forth, keeps the plain law."""
+    d_old = h_old - h_prev
+    d_new = h - h_old
+    curvature = d_new - d_old                      # < 0
+    drop = fn_old - en2 * kn * h_old
+    if not (applied_old > 0.0 and drop > 0.0 and -curvature >= 0.5 * min_response * applied_old):
+        return fn
+    kinetic = -0.5 * applied_old * d_old * d_new / curvature          # <= 0 across the peak
+    to_peak = (-fn_old + math.sqrt(max(fn_old * fn_old + 2.0 * kn * kinetic, 0.0))) / kn
+    h_peak = h_old + to_peak
+    balance = (-0.5 * d_new * (applied_old + fn) + 0.5 * en2 * kn * (h * h - h_peak * h_peak)
+               + kinetic)
+    a2 = curvature / applied_old
+    a1 = 2.0 * d_new + curvature * fn / applied_old
+    a0 = -2.0 * balance
+    correction = _root_nearest(a2, a1, a0, -a0 / a1)
+    return fn + min(max(correction, -2.0 * drop), drop)
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def exit_force(fn, applied_old, h_prev, h_old, h, min_response):
+    """The force (N) applied at an unloading step (h < h_old < h_prev, fn = en2 kn h on
+    the law) after which the contact opens: the last kick cut to the part of the step
+    still in contact, so that it does not push for the whole step (the mirror of
+    entry_force).  The next overlap is predicted from the last three and the force
+    applied at h_old (the apparent mass, as in reversal_force; a straight line when
+    the last step's second difference is less than half of min_response times that
+    force); fn when it stays positive.  The result is within [0, fn]."""
+    d_old = h - h_old
+    response = 0.0                                  # next overlap change per newton
+    if applied_old > 0.0:
+        response = ((h - h_old) - (h_old - h_prev)) / applied_old
+        if response > -0.5 * min_response:
+            response = 0.0
+    h_next = h + d_old + response * fn
+    if not (h_next < 0.0 and d_old < 0.0):
+        return fn
+    a2 = response
+    a1 = 2.0 * (d_old + response * fn)
+    a0 = fn * h_next
+    correction = _root_nearest(a2, a1, a0, -a0 / a1)
+    return fn + min(max(correction, -fn), 0.0)
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def normal_step(fn_old, applied_old, h_prev, h_old, h, kn, en2, approach, new, min_response):
+    """The normal law over one step, with the corrections of the steps that contain an
+    event of the impact (the start, the turn from loading to unloading, the opening).
+
+    new: the contact was open at the last step (fn_old, applied_old, h_old are then 0);
+    approach: the overlap the step's relative motion made, dt times the relative normal
+    velocity towards each other (m; for a new contact, h - approach is the overlap one
+    step earlier); h_old, h_prev: the overlaps one and two steps back; min_response: dt^2
+    (1/m_i + 1/m_j) (m/N), what a newton of the contact's force alone does to the second
+    difference of the overlap at least.  Returns (fn, applied, h_kept): the law's force at h (the next step's
+    fn_old), the force applied in this step's kick, and the overlap to keep as the next
+    step's h_prev."""
+    if new:
+        fn = kn * h
+        h_before = h - approach
+        if h_before < 0.0 and h > 0.0:
+            return fn, entry_force(fn, h, h_before), h_before
+        return fn, fn, 0.0
+    fn = normal_force(fn_old, h_old, h, kn, en2)
+    if h >= h_old:
+        if h_prev < 0.0:
+            return fn, entry_residual(fn, fn_old, applied_old, h_prev, h_old, h, kn), h_old
+        return fn, fn, h_old
+    if h_old >= h_prev:
+        return fn, reversal_force(fn, fn_old, applied_old, h_prev, h_old, h, kn, en2, min_response), h_old
+    return fn, exit_force(fn, applied_old, h_prev, h_old, h, min_response), h_old
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def takeover_force(h, kn, en2, from_zero):
     """Normal force (N) of a contact that takes over the overlap h (m) of another group
-    (or of none): on the unloading line, like the contact it continues."""
+    (or of none): on the unloading line, like the contact it continues ([simulation]
+    handover = "unloading"), or zero, to load from there (from_zero: "loading", the
+    paper's and Rockable's)."""
+    if from_zero:
+        return 0.0
     return en2 * kn * h
 
 
@@ -170,6 +314,27 @@ def tangential_force(tx, ty, tz, nx, ny, nz, vx, vy, vz, dt, kt, mu, fn, spin):
     work_on_contact = -0.5 * ((tx + fx) * dx + (ty + fy) * dy + (tz + fz) * dz)
     dissipated = work_on_contact - ((fx * fx + fy * fy + fz * fz) - old_mag2) / (2.0 * kt)
     return fx, fy, fz, dissipated
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def applied_tangential_force(fx, fy, fz, fn, applied, mu, slip_x, slip_y, slip_z):
+    """The tangential force (N) the step applies, and the friction dissipation (J) it adds.
+
+    f: the stored force (tangential_force, capped at mu fn with the law's fn: the history
+    never follows the one-step corrections of the normal force); fn, applied: the normal
+    law's force and the force applied (normal_step); slip: the step's tangential
+    displacement (m).  While the contact slides (|f| at the cap) at a step whose applied
+    normal force is not the law's, the applied tangential force is f applied / fn, so that
+    a sliding impact's tangential impulse is mu times its normal impulse; the work of the
+    difference on the contact is dissipated by friction.  Otherwise f itself."""
+    if applied == fn or not (fn > 0.0 and mu > 0.0):
+        return fx, fy, fz, 0.0
+    cap = mu * fn
+    if fx * fx + fy * fy + fz * fz < (cap * (1.0 - 1.0e-9)) ** 2:
+        return fx, fy, fz, 0.0
+    ratio = max(applied, 0.0) / fn
+    work = -(ratio - 1.0) * (fx * slip_x + fy * slip_y + fz * slip_z)
+    return ratio * fx, ratio * fy, ratio * fz, work
 
 
 # ---------------------------------------------------------------- a contact that opens

@@ -107,7 +107,9 @@ def _transfer_chunk(k, n_chunks, chunk, nbody, old, n_old, new, old_feats, new_f
                     new.gap_ref[c] = margin
             new.kind[c] = old.kind[p]
             new.fn[c] = old.fn[p]
+            new.fn_applied[c] = old.fn_applied[p]
             new.overlap[c] = old.overlap[p]
+            new.overlap_prev[c] = old.overlap_prev[p]
             new.diss_normal[c] = old.diss_normal[p]
             new.diss_friction[c] = old.diss_friction[p]
             new.added_handover[c] = old.added_handover[p]
@@ -121,7 +123,9 @@ def _transfer_chunk(k, n_chunks, chunk, nbody, old, n_old, new, old_feats, new_f
         else:
             new.kind[c] = 0
             new.fn[c] = 0.0
+            new.fn_applied[c] = 0.0
             new.overlap[c] = 0.0
+            new.overlap_prev[c] = 0.0
             new.diss_normal[c] = 0.0
             new.diss_friction[c] = 0.0
             new.added_handover[c] = 0.0

@@ -38,8 +38,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from .contact_law import (normal_dissipation, normal_elastic_energy, normal_force, opening_energy,
-                          takeover_force, tangential_force)
+from .contact_law import (applied_tangential_force, normal_dissipation, normal_elastic_energy, normal_step,
+                          opening_energy, takeover_force, tangential_force)
 from .detection import KIND_NONE, SIDE_EDGE_EDGE, edge_group_contact, vertex_group_contact
 from .geometry import quat_multiply, quat_to_matrix_into
 from .history import odometer_limit
@@ -363,7 +363,9 @@ def _open_group(c, g, law, geo, hand_back):
             c.diss_friction[g] += tangential
     c.kind[g] = KIND_NONE
     c.fn[g] = 0.0
+    c.fn_applied[g] = 0.0
     c.overlap[g] = 0.0
+    c.overlap_prev[g] = 0.0
     for k in range(3):
         c.ft[g, k] = 0.0
         c.force[g, k] = 0.0
@@ -398,21 +400,6 @@ def _apply_contact(geo, law, st, c, g, step, flags, bound, pair_travel, hit):
     mj = geo.material[j] if material < 0 else material       # a terrain surface: the triangle's
     kn = law.kn[mi, mj]
     en2 = law.en2[mi, mj]
-    was_open = c.kind[g] == KIND_NONE
-    if was_open and dt > 0.0 and h > _handover_limit(bound):
-        # a take-over (docs/physics.md): no approach within the step can have made this
-        # overlap (had the group been apart at the last step, h would be at most the
-        # bound), so it was already there, carried by another group of the pair or by
-        # none (a corner entering a face, an edge crossing entering its edges'
-        # interiors); the contact starts on the unloading line, like the contacts it
-        # continues, and its elastic energy, which no work paid for, is booked as added
-        fn = takeover_force(h, kn, en2)
-        c.added_handover[g] += normal_elastic_energy(h, kn, en2)
-    else:
-        fn_old = 0.0 if was_open else c.fn[g]
-        h_old = 0.0 if was_open else c.overlap[g]
-        fn = normal_force(fn_old, h_old, h, kn, en2)
-        c.diss_normal[g] += normal_dissipation(fn_old, h_old, fn, h, kn, en2)
     # the relative velocity of the contact point (i's material point less j's), with the
     # mean velocities of the step
     rix, riy, riz = px - st.pos[i, 0], py - st.pos[i, 1], pz - st.pos[i, 2]
@@ -422,14 +409,41 @@ def _apply_contact(geo, law, st, c, g, step, flags, bound, pair_travel, hit):
     vx = (st.vel[i, 0] + wi[1] * riz - wi[2] * riy) - (st.vel[j, 0] + wj[1] * rjz - wj[2] * rjy)
     vy = (st.vel[i, 1] + wi[2] * rix - wi[0] * riz) - (st.vel[j, 1] + wj[2] * rjx - wj[0] * rjz)
     vz = (st.vel[i, 2] + wi[0] * riy - wi[1] * rix) - (st.vel[j, 2] + wj[0] * rjy - wj[1] * rjx)
+    was_open = c.kind[g] == KIND_NONE
+    if was_open and dt > 0.0 and h > _handover_limit(bound):
+        # a take-over (docs/physics.md): no approach within the step can have made this
+        # overlap (had the group been apart at the last step, h would be at most the
+        # bound), so it was already there, carried by another group of the pair or by
+        # none (a corner entering a face, an edge crossing entering its edges'
+        # interiors); the contact starts on the unloading line, like the contacts it
+        # continues (or, handover "loading", from zero force), and its elastic energy,
+        # which no work paid for, is booked as added
+        fn = takeover_force(h, kn, en2, law.handover_loading)
+        applied = fn
+        h_kept = h
+        c.added_handover[g] += normal_elastic_energy(h, kn, en2)
+    else:
+        approach = -dt * (vx * nx + vy * ny + vz * nz)
+        min_response = dt * dt * (geo.inv_mass[i] + geo.inv_mass[j])
+        fn, applied, h_kept = normal_step(c.fn[g], c.fn_applied[g], c.overlap_prev[g], c.overlap[g], h, kn, en2,
+                                          approach, was_open, min_response)
+        if was_open:
+            c.diss_normal[g] += normal_dissipation(0.0, 0.0, applied, h, kn, en2)
+        else:
+            c.diss_normal[g] += normal_dissipation(c.fn_applied[g], c.overlap[g], applied, h, kn, en2)
     # the pair's mean spin about the normal over the step turns the stored force with it
     spin = 0.5 * dt * ((wi[0] + wj[0]) * nx + (wi[1] + wj[1]) * ny + (wi[2] + wj[2]) * nz)
     fx, fy, fz, friction = tangential_force(c.ft[g, 0], c.ft[g, 1], c.ft[g, 2], nx, ny, nz, vx, vy, vz, dt,
                                             law.kt[mi, mj], law.mu[mi, mj], fn, spin)
-    c.diss_friction[g] += friction
+    vn = vx * nx + vy * ny + vz * nz
+    ax, ay, az, extra = applied_tangential_force(fx, fy, fz, fn, applied, law.mu[mi, mj], (vx - vn * nx) * dt,
+                                                 (vy - vn * ny) * dt, (vz - vn * nz) * dt)
+    c.diss_friction[g] += friction + extra
     c.kind[g] = kind
     c.material[g] = material
     c.fn[g] = fn
+    c.fn_applied[g] = applied
+    c.overlap_prev[g] = h_kept
     c.overlap[g] = h
     c.ft[g, 0] = fx
     c.ft[g, 1] = fy
@@ -440,9 +454,9 @@ def _apply_contact(geo, law, st, c, g, step, flags, bound, pair_travel, hit):
     c.normal[g, 0] = nx
     c.normal[g, 1] = ny
     c.normal[g, 2] = nz
-    c.force[g, 0] = fn * nx + fx
-    c.force[g, 1] = fn * ny + fy
-    c.force[g, 2] = fn * nz + fz
+    c.force[g, 0] = applied * nx + ax
+    c.force[g, 1] = applied * ny + ay
+    c.force[g, 2] = applied * nz + az
 
 
 @njit(cache=True, _nrt=False, inline='always')

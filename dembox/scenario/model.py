@@ -29,6 +29,7 @@ class Simulation:
     dt_safety: float = 0.25   # fraction of the critical step taken by "auto", in (0, 1]
     allow_unstable_dt: bool = False
     skin: float | None = None  # m; None = automatic
+    handover: str = "unloading"  # a take-over starts on the unloading line, or "loading" (from zero force)
 
 
 @dataclass(frozen=True)

@@ -47,7 +47,9 @@ ANALYSIS_KEYS = ("origin", "downstream", "up", "surface", "release_box", "releas
                  "moving_speed", "front_band", "scan_resolution")
 #: the [analysis] table does not change the simulation: left out of the canonical hash
 NOT_HASHED = ("analysis",)
-SIMULATION_KEYS = ("dt", "duration", "gravity", "seed", "dt_safety", "allow_unstable_dt", "skin")
+SIMULATION_KEYS = ("dt", "duration", "gravity", "seed", "dt_safety", "allow_unstable_dt", "skin", "handover")
+#: [simulation] handover: how a contact that takes over an overlap already there starts
+HANDOVER_MODES = ("unloading", "loading")
 OUTPUT_KEYS = ("file", "snapshot_every", "checkpoint_every", "fields")
 #: per-body snapshot fields (docs/scenario.md); position and orientation are always stored
 SNAPSHOT_FIELDS = ("position", "orientation", "velocity", "angular_velocity", "contact_force",
@@ -346,8 +348,13 @@ def _parse_simulation(ctx: _Ctx, doc: dict) -> Simulation:
     skin = None
     if "skin" in t:
         skin = _positive(ctx, t["skin"], f"{p}.skin", "a positive length in m")
+    handover = "unloading"
+    if "handover" in t:
+        handover = t["handover"]
+        if handover not in HANDOVER_MODES:
+            raise ctx.err(f"{p}.handover", "\"unloading\" or \"loading\"", _describe(handover))
     return Simulation(dt=dt, duration=duration, gravity=gravity, seed=int(seed_raw),  # type: ignore[arg-type]
-                      dt_safety=dt_safety, allow_unstable_dt=allow, skin=skin)
+                      dt_safety=dt_safety, allow_unstable_dt=allow, skin=skin, handover=handover)
 
 
 def _parse_output(ctx: _Ctx, doc: dict, dt: float | None) -> Output:
