@@ -29,18 +29,19 @@ from bit_hashes import hash_in_subprocess  # noqa: E402
 
 #: (scenario, steps or None for the whole run) -> (last step, sha256 of pos then quat)
 RECORDED = {
-    ("brick_drop.toml", None): (32000, "d18f4d9af950687421e4d64bb545c4f259590080c55f4dc71a421cc591326324"),
-    ("small_random.toml", 20000): (20000, "5b4c77846f74fbc375d00b747f5181f0a8be9fe9561e676506b587adb730b0fe"),
-    ("small_ordered.toml", 20000): (20000, "48e502cb8fc13d1a1b5d431ef48deec909c0471f8f9a6b5982428b88a808195f"),
+    ("brick_drop.toml", None): (32000, "aa12a95c05cacc2c83a513015f76a1036d616daf7b5f817deacf37062629d497"),
+    ("small_random.toml", 20000): (20000, "c9253d010082214671f3db87b9c388f54cc1049f991ec91645fd2a645aba6cd6"),
+    ("small_ordered.toml", 20000): (20000, "9183e5a220626e64b2e2519a96185fbdb12863d98e8cc88e63b2c3a7f6fac2ed"),
 }
 
 
 def test_the_hashes_belong_to_this_physics_version():
-    # recorded at physics version 4 (session 13: the stored tangential force turns with the
-    # pair's spin about the contact normal, which every spinning contact feels; versions 2 and
-    # 3 had one set of hashes, 3 having changed only polyhedra whose faces are less than 60
-    # degrees apart); a new version must check or record its own hashes
-    assert PHYSICS_VERSION == 4
+    # recorded at physics version 5 (session 14: the normal force applied at the steps of an
+    # impact's touch, turn and opening is corrected for where the event falls in the step,
+    # which every impact feels; version 4 turned the stored tangential force with the pair's
+    # spin; versions 2 and 3 had one set of hashes, 3 having changed only polyhedra whose
+    # faces are less than 60 degrees apart); a new version must check or record its own hashes
+    assert PHYSICS_VERSION == 5
 
 
 @pytest.mark.parametrize("threads", [1, 2])

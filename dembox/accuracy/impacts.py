@@ -187,11 +187,12 @@ def measure(case: ImpactCase, phase: float, dt_safety: float | None = None) -> t
     return v_out2 / v_in2, dt, in_contact
 
 
-def reference(case: ImpactCase, mass: float | None = None) -> float:
+def reference(case: ImpactCase) -> float:
     """Theory's restitution when there is one, else the impact at dt_safety 0.005."""
     if case.analytic:
         if not case.gravity:
             return case.en2
+        mass = float(_simulation(case_document(case, 0.0, 0.25)).model.geometry.mass[0])
         points = 1 if case.body == "sphere" else 4
         return bilinear_rebound(mass, points * case.kn, case.en2, GRAVITY, SPEED)
     return measure(case, 0.5, REFERENCE_SAFETY)[0]
@@ -212,9 +213,7 @@ def run_matrix(case_list, phases=PHASES, dt_safety=None, echo=print):
     restitutions, dt, steps in contact)."""
     rows = []
     for case in case_list:
-        sim = _simulation(case_document(case, 0.0, 0.25))
-        mass = float(sim.model.geometry.mass[0])
-        ref = reference(case, mass)
+        ref = reference(case)
         results = [measure(case, p, dt_safety) for p in phases]
         e = np.array([r[0] for r in results])
         worst = float(np.max(np.abs(e - ref)) / ref)
