@@ -118,7 +118,7 @@ def entry_residual(fn, fn_old, applied_old, h_prev, h_old, h, kn):
 
 
 @njit(cache=True, _nrt=False, inline="always")
-def reversal_force(fn, fn_old, applied_old, h_prev, h_old, h, kn, en2, min_response):
+def reversal_force(fn, fn_old, applied_old, h_prev, h_old, h, kn, en2, min_response, external_share):
     """The force (N) applied at the step where the overlap first shrinks after growing
     (h < h_old >= h_prev): the unloading line's fn = en2 kn h plus the correction that
     gives the contact the energy it would have had had it turned at its true peak, inside
@@ -138,12 +138,18 @@ def reversal_force(fn, fn_old, applied_old, h_prev, h_old, h, kn, en2, min_respo
     overlap's second difference must be at least half of what this force alone does to
     the pair, min_response = dt^2 (1/m_i + 1/m_j) per newton (the smallest response: a
     lever arm only adds to it).  A contact at rest, whose overlap the other forces on
-    the bodies move back and forth, keeps the plain law."""
+    the bodies move back and forth, keeps the plain law.  external_share (m): the part
+    of the second difference that the contact's normal force did not make: its own
+    tangential force at h_old (-dt^2 n . M f_t, M the pair's mobility at the contact
+    point: through the bodies' rotation a tangential force moves the overlap too) and
+    gravity against a support (-dt^2 n . g), left out of the apparent mass and carried
+    into the next step's prediction."""
     d_old = h_old - h_prev
     d_new = h - h_old
-    curvature = d_new - d_old                      # < 0
+    curvature = d_new - d_old - external_share   # the own normal force's part, < 0
     drop = fn_old - en2 * kn * h_old
-    if not (applied_old > 0.0 and drop > 0.0 and -curvature >= 0.5 * min_response * applied_old):
+    if not (applied_old > 0.0 and drop > 0.0 and -curvature >= 0.5 * min_response * applied_old
+            and d_new - d_old < 0.0):
         return fn
     kinetic = -0.5 * applied_old * d_old * d_new / curvature          # <= 0 across the peak
     to_peak = (-fn_old + math.sqrt(max(fn_old * fn_old + 2.0 * kn * kinetic, 0.0))) / kn
@@ -151,39 +157,40 @@ def reversal_force(fn, fn_old, applied_old, h_prev, h_old, h, kn, en2, min_respo
     balance = (-0.5 * d_new * (applied_old + fn) + 0.5 * en2 * kn * (h * h - h_peak * h_peak)
                + kinetic)
     a2 = curvature / applied_old
-    a1 = 2.0 * d_new + curvature * fn / applied_old
+    a1 = 2.0 * d_new + external_share + curvature * fn / applied_old
     a0 = -2.0 * balance
     correction = _root_nearest(a2, a1, a0, -a0 / a1)
     return fn + min(max(correction, -2.0 * drop), drop)
 
 
 @njit(cache=True, _nrt=False, inline="always")
-def exit_force(fn, applied_old, h_prev, h_old, h, min_response):
+def exit_force(fn, applied_old, h_prev, h_old, h, min_response, external_share):
     """The force (N) applied at an unloading step (h < h_old < h_prev, fn = en2 kn h on
     the law) after which the contact opens: the last kick cut to the part of the step
     still in contact, so that it does not push for the whole step (the mirror of
     entry_force).  The next overlap is predicted from the last three and the force
     applied at h_old (the apparent mass, as in reversal_force; a straight line when
     the last step's second difference is less than half of min_response times that
-    force); fn when it stays positive.  The result is within [0, fn]."""
+    force; external_share as in reversal_force, gravity's part only); fn when it stays
+    positive.  The result is within [0, fn]."""
     d_old = h - h_old
     response = 0.0                                  # next overlap change per newton
     if applied_old > 0.0:
-        response = ((h - h_old) - (h_old - h_prev)) / applied_old
+        response = ((h - h_old) - (h_old - h_prev) - external_share) / applied_old
         if response > -0.5 * min_response:
             response = 0.0
-    h_next = h + d_old + response * fn
+    h_next = h + d_old + external_share + response * fn
     if not (h_next < 0.0 and d_old < 0.0):
         return fn
     a2 = response
-    a1 = 2.0 * (d_old + response * fn)
+    a1 = 2.0 * (d_old + response * fn) + external_share
     a0 = fn * h_next
     correction = _root_nearest(a2, a1, a0, -a0 / a1)
     return fn + min(max(correction, -fn), 0.0)
 
 
 @njit(cache=True, _nrt=False, inline="always")
-def normal_step(fn_old, applied_old, h_prev, h_old, h, kn, en2, approach, new, min_response):
+def normal_step(fn_old, applied_old, h_prev, h_old, h, kn, en2, approach, new, min_response, external_share):
     """The normal law over one step, with the corrections of the steps that contain an
     event of the impact (the start, the turn from loading to unloading, the opening).
 
@@ -192,7 +199,8 @@ def normal_step(fn_old, applied_old, h_prev, h_old, h, kn, en2, approach, new, m
     velocity towards each other (m; for a new contact, h - approach is the overlap one
     step earlier); h_old, h_prev: the overlaps one and two steps back; min_response: dt^2
     (1/m_i + 1/m_j) (m/N), what a newton of the contact's force alone does to the second
-    difference of the overlap at least.  Returns (fn, applied, h_kept): the law's force at h (the next step's
+    difference of the overlap at least; external_share: what gravity against a support
+    and, at a turn, the contact's tangential force did to it (reversal_force).  Returns (fn, applied, h_kept): the law's force at h (the next step's
     fn_old), the force applied in this step's kick, and the overlap to keep as the next
     step's h_prev."""
     if new:
@@ -207,8 +215,9 @@ def normal_step(fn_old, applied_old, h_prev, h_old, h, kn, en2, approach, new, m
             return fn, entry_residual(fn, fn_old, applied_old, h_prev, h_old, h, kn), h_old
         return fn, fn, h_old
     if h_old >= h_prev:
-        return fn, reversal_force(fn, fn_old, applied_old, h_prev, h_old, h, kn, en2, min_response), h_old
-    return fn, exit_force(fn, applied_old, h_prev, h_old, h, min_response), h_old
+        return fn, reversal_force(fn, fn_old, applied_old, h_prev, h_old, h, kn, en2, min_response,
+                                  external_share), h_old
+    return fn, exit_force(fn, applied_old, h_prev, h_old, h, min_response, external_share), h_old
 
 
 @njit(cache=True, _nrt=False, inline="always")
@@ -317,20 +326,22 @@ def tangential_force(tx, ty, tz, nx, ny, nz, vx, vy, vz, dt, kt, mu, fn, spin):
 
 
 @njit(cache=True, _nrt=False, inline="always")
-def applied_tangential_force(fx, fy, fz, fn, applied, mu, slip_x, slip_y, slip_z):
+def applied_tangential_force(fx, fy, fz, fn, applied, mu, slip_x, slip_y, slip_z, first):
     """The tangential force (N) the step applies, and the friction dissipation (J) it adds.
 
     f: the stored force (tangential_force, capped at mu fn with the law's fn: the history
     never follows the one-step corrections of the normal force); fn, applied: the normal
     law's force and the force applied (normal_step); slip: the step's tangential
-    displacement (m).  While the contact slides (|f| at the cap) at a step whose applied
-    normal force is not the law's, the applied tangential force is f applied / fn, so that
-    a sliding impact's tangential impulse is mu times its normal impulse; the work of the
-    difference on the contact is dissipated by friction.  Otherwise f itself."""
+    displacement (m); first: the contact's first step.  While the contact slides (|f| at
+    the cap) at a step whose applied normal force is not the law's, the applied tangential
+    force is f applied / fn, so that a sliding impact's tangential impulse is mu times its
+    normal impulse; at the first step, sliding or not, too (the tangential spring starts
+    within the step as the normal one does: entry_force); the work of the difference on
+    the contact is dissipated by friction.  Otherwise f itself."""
     if applied == fn or not (fn > 0.0 and mu > 0.0):
         return fx, fy, fz, 0.0
     cap = mu * fn
-    if fx * fx + fy * fy + fz * fz < (cap * (1.0 - 1.0e-9)) ** 2:
+    if not first and fx * fx + fy * fy + fz * fz < (cap * (1.0 - 1.0e-9)) ** 2:
         return fx, fy, fz, 0.0
     ratio = max(applied, 0.0) / fn
     work = -(ratio - 1.0) * (fx * slip_x + fy * slip_y + fz * slip_z)

@@ -425,19 +425,32 @@ def _apply_contact(geo, law, st, c, g, step, flags, bound, pair_travel, hit):
     else:
         approach = -dt * (vx * nx + vy * ny + vz * nz)
         min_response = dt * dt * (geo.inv_mass[i] + geo.inv_mass[j])
+        # the part of the overlap's second difference the normal force did not make
+        external_share = 0.0
+        if not was_open and h < c.overlap[g]:
+            if j >= geo.nfree:
+                external_share = -dt * dt * (nx * step.gravity[0] + ny * step.gravity[1] + nz * step.gravity[2])
+            if c.overlap[g] >= c.overlap_prev[g]:
+                external_share += _tangential_share(geo, st, c, g, i, j, dt)
         fn, applied, h_kept = normal_step(c.fn[g], c.fn_applied[g], c.overlap_prev[g], c.overlap[g], h, kn, en2,
-                                          approach, was_open, min_response)
+                                          approach, was_open, min_response, external_share)
         if was_open:
             c.diss_normal[g] += normal_dissipation(0.0, 0.0, applied, h, kn, en2)
         else:
             c.diss_normal[g] += normal_dissipation(c.fn_applied[g], c.overlap[g], applied, h, kn, en2)
     # the pair's mean spin about the normal over the step turns the stored force with it
     spin = 0.5 * dt * ((wi[0] + wj[0]) * nx + (wi[1] + wj[1]) * ny + (wi[2] + wj[2]) * nz)
-    fx, fy, fz, friction = tangential_force(c.ft[g, 0], c.ft[g, 1], c.ft[g, 2], nx, ny, nz, vx, vy, vz, dt,
-                                            law.kt[mi, mj], law.mu[mi, mj], fn, spin)
+    # the time in contact within the step: a contact that started within it (h_kept < 0,
+    # the overlap one step earlier) has slid only for the part of the step after the touch
+    in_contact = dt
+    first = was_open and h_kept < 0.0
+    if first:
+        in_contact = dt * h / (h - h_kept)
+    fx, fy, fz, friction = tangential_force(c.ft[g, 0], c.ft[g, 1], c.ft[g, 2], nx, ny, nz, vx, vy, vz,
+                                            in_contact, law.kt[mi, mj], law.mu[mi, mj], fn, spin)
     vn = vx * nx + vy * ny + vz * nz
-    ax, ay, az, extra = applied_tangential_force(fx, fy, fz, fn, applied, law.mu[mi, mj], (vx - vn * nx) * dt,
-                                                 (vy - vn * ny) * dt, (vz - vn * nz) * dt)
+    ax, ay, az, extra = applied_tangential_force(fx, fy, fz, fn, applied, law.mu[mi, mj], (vx - vn * nx) * in_contact,
+                                                 (vy - vn * ny) * in_contact, (vz - vn * nz) * in_contact, first)
     c.diss_friction[g] += friction + extra
     c.kind[g] = kind
     c.material[g] = material
@@ -457,6 +470,25 @@ def _apply_contact(geo, law, st, c, g, step, flags, bound, pair_travel, hit):
     c.force[g, 0] = applied * nx + ax
     c.force[g, 1] = applied * ny + ay
     c.force[g, 2] = applied * nz + az
+
+
+@njit(cache=True, _nrt=False, inline='always')
+def _tangential_share(geo, st, c, g, i, j, dt):
+    """-dt^2 n . (M_i + M_j) f_t: the second difference of group g's overlap that its
+    tangential force of the last step made, through the bodies' masses and rotation (M_b
+    the mobility of body b at the contact point, f/m_b + (I_b^-1 (r_b x f)) x r_b; f_t
+    the force applied less its normal part, at the last step's point and normal)."""
+    nx, ny, nz = c.normal[g, 0], c.normal[g, 1], c.normal[g, 2]
+    an = c.fn_applied[g]
+    tx, ty, tz = c.force[g, 0] - an * nx, c.force[g, 1] - an * ny, c.force[g, 2] - an * nz
+    share = 0.0
+    for b in (i, j):
+        rx, ry, rz = c.point[g, 0] - st.pos[b, 0], c.point[g, 1] - st.pos[b, 1], c.point[g, 2] - st.pos[b, 2]
+        # (I^-1 (r x f)) . (r x n): the rotation's part of n . M f (the translation's, n . f / m, is 0)
+        wx, wy, wz = angular_velocity_from_momentum(geo, st, b, ry * tz - rz * ty, rz * tx - rx * tz,
+                                                    rx * ty - ry * tx)
+        share += wx * (ry * nz - rz * ny) + wy * (rz * nx - rx * nz) + wz * (rx * ny - ry * nx)
+    return -dt * dt * share
 
 
 @njit(cache=True, _nrt=False, inline='always')
