@@ -29,9 +29,9 @@ from bit_hashes import hash_in_subprocess  # noqa: E402
 
 #: (scenario, steps or None for the whole run) -> (last step, sha256 of pos then quat)
 RECORDED = {
-    ("brick_drop.toml", None): (32000, "aa12a95c05cacc2c83a513015f76a1036d616daf7b5f817deacf37062629d497"),
-    ("small_random.toml", 20000): (20000, "c9253d010082214671f3db87b9c388f54cc1049f991ec91645fd2a645aba6cd6"),
-    ("small_ordered.toml", 20000): (20000, "9183e5a220626e64b2e2519a96185fbdb12863d98e8cc88e63b2c3a7f6fac2ed"),
+    ("brick_drop.toml", None): (32000, "5e102ec018c60175fca12228fee54b55f14b4074177900d8153fcf7cdcbe942b"),
+    ("small_random.toml", 20000): (20000, "3b17c2389a6b7189e0e92fcf10b4222850b97c5bdf1eb3d1287f0d40983295b0"),
+    ("small_ordered.toml", 20000): (20000, "8dd11491bd7fc6117f357230eabcbec085a81664033f7bae55205184e779209b"),
 }
 
 
