@@ -185,8 +185,11 @@ def test_corner_hops_in_an_aligned_column_add_and_remove_the_same_energy():
     (its kinetic energy, 2e-7 to 4e-7 J at physics version 5, 1e-8 J before; measured
     2.4e-7 J, 2e-8 J before), where booking every hop as a loading from zero and an
     opening dissipated the hopping contacts' elastic energy each time (about 1e-3 J in
-    0.3 s while the column settles).  The budget closes to 1e-4 of the column's 0.1 J
-    potential energy."""
+    0.3 s while the column settles).  The budget closes to 2e-4 of the column's 0.1 J
+    potential energy: the bookkeeping's O(dt) error at each contact event of the settling
+    (measured 1.45e-4 at physics version 5, where the column settles for longer, 6e-5 at
+    version 4; on the small ordered pour both versions close to 6.2-6.5e-4 of the energy
+    that flowed)."""
     from test_extreme import _column
     sim = simulation(_column(20, 0.0))
     sim.advance(int(round(0.5 / sim.dt)))
@@ -195,4 +198,46 @@ def test_corner_hops_in_an_aligned_column_add_and_remove_the_same_energy():
     e2 = sim.energies()
     assert abs(e2["added"] - e1["added"]) <= 1e-9
     assert 0.0 <= e2["dissipated"] - e1["dissipated"] < 1e-6
-    assert abs(e2["total"] - sim.initial_energy["total"]) < 1e-4 * abs(e2["potential"])
+    assert abs(e2["total"] - sim.initial_energy["total"]) < 2e-4 * abs(e2["potential"])
+
+
+def test_loading_handover_starts_takeovers_from_zero_force():
+    """[simulation] handover = "loading" (the paper's and Rockable's): the same two edge
+    crossings take over at fn = 0 exactly, then load at kn from there; the added term
+    still grows by en2 kn h^2 / 2 each (the elastic energy the budget counts for them), so
+    the budget closes over the passage as with the default (1e-3 of the added energy)."""
+    doc = crossed_slide()
+    doc["simulation"]["handover"] = "loading"
+    sim = simulation(doc)
+    kn, en2 = FRICTIONLESS_BB["kn"], FRICTIONLESS_BB["en2"]
+    e0 = sim.energies()
+    sim.advance(int(round(0.015 / sim.dt)))
+    starts = []
+    for _ in range(int(round(0.01 / sim.dt))):
+        c = sim.contacts_
+        before = {(int(c.body_i[g]), int(c.body_j[g]), int(c.key[g])): (int(c.kind[g]), float(c.added_handover[g]))
+                  for g in range(c.kind.size)}
+        sim.advance(1)
+        c = sim.contacts_
+        for g in range(c.kind.size):
+            kind0, group_added0 = before.get((int(c.body_i[g]), int(c.body_j[g]), int(c.key[g])), (0, 0.0))
+            if c.kind[g] == KIND_NONE or kind0 != KIND_NONE or c.added_handover[g] == group_added0:
+                continue
+            h = float(c.overlap[g])
+            assert c.fn[g] == 0.0 and c.fn_applied[g] == 0.0
+            assert c.added_handover[g] - group_added0 == pytest.approx(0.5 * en2 * kn * h * h, rel=1e-9)
+            starts.append(int(c.kind[g]))
+    assert starts.count(KIND_EDGE_EDGE) == 2, starts
+    sim.advance(int(round(0.015 / sim.dt)))
+    e1 = sim.energies()
+    assert abs(e1["total"] - e0["total"]) <= 1e-3 * e1["added"] + 1e-12
+
+
+def test_handover_mode_is_checked():
+    from dembox.scenario import ScenarioError
+    doc = crossed_slide()
+    doc["simulation"]["handover"] = "sideways"
+    with pytest.raises(ScenarioError) as err:
+        scenario(doc)
+    msg = str(err.value)
+    assert "simulation.handover" in msg and '"unloading" or "loading"' in msg and "sideways" in msg
