@@ -4,7 +4,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
 .PHONY: demo test install clean clean-packings paper-random paper-ordered paper-bevel small-random small-ordered small-bevel \
-	paper-calibration calibration-support sweep-small-seeds terrain-demo paper-random-mesh small-random-mesh \
+	paper-calibration calibration-support sweep-small-seeds paper-random-seeds terrain-demo paper-random-mesh small-random-mesh \
 	small-rocks small-scans jointed-slope
 
 $(STAMP): pyproject.toml
@@ -144,6 +144,12 @@ paper-calibration: calibration-support
 sweep-small-seeds: $(STAMP)
 	@mkdir -p sweeps
 	$(BIN)/dembox sweep scenarios/sweeps/small_random_seeds.toml
+
+# The random 40 l case over packing seeds 1-3 (docs/analysis.md, "The seed's share"): three
+# runs of about an hour each, two at a time; run it again to go on after an interruption.
+paper-random-seeds: $(STAMP)
+	@mkdir -p sweeps
+	$(BIN)/dembox sweep scenarios/sweeps/paper_random_seeds.toml --workers 2 --threads 1
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q tests
