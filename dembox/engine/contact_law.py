@@ -73,7 +73,7 @@ def normal_force(fn_old, h_old, h_new, kn, en2):
 
 # ---------------------------------------------------------------- the law within the steps
 
-@njit(cache=True, _nrt=False, inline="always")
+@njit(cache=True, _nrt=False)
 def _root_nearest(a2, a1, a0, guess):
     """The root of a2 x^2 + a1 x + a0 = 0 nearest to guess (the linearised root); guess
     when there is no real root or a2 is 0."""
@@ -86,7 +86,7 @@ def _root_nearest(a2, a1, a0, guess):
     return r1 if abs(r1 - guess) <= abs(r2 - guess) else r2
 
 
-@njit(cache=True, _nrt=False, inline="always")
+@njit(cache=True, _nrt=False)
 def entry_force(fn, h, h_before):
     """The force (N) applied at a contact's first step, fn = kn h on the law (h its overlap,
     h_before < 0 the overlap the approach gives one step earlier): fn (1 + s) / 2, s =
@@ -97,7 +97,7 @@ def entry_force(fn, h, h_before):
     return 0.5 * (1.0 + s) * fn
 
 
-@njit(cache=True, _nrt=False, inline="always")
+@njit(cache=True, _nrt=False)
 def entry_residual(fn, fn_old, applied_old, h_prev, h_old, h, kn):
     """The force (N) applied at a contact's second step when it still loads (fn on the
     law): fn plus what the first step's correction (entry_force, from the step before's
@@ -117,7 +117,7 @@ def entry_residual(fn, fn_old, applied_old, h_prev, h_old, h, kn):
     return fn + min(max(extra, -limit), limit)
 
 
-@njit(cache=True, _nrt=False, inline="always")
+@njit(cache=True, _nrt=False)
 def reversal_force(fn, fn_old, applied_old, h_prev, h_old, h, kn, en2, min_response, external_share):
     """The force (N) applied at the step where the overlap first shrinks after growing
     (h < h_old >= h_prev): the unloading line's fn = en2 kn h plus the correction that
@@ -163,7 +163,7 @@ def reversal_force(fn, fn_old, applied_old, h_prev, h_old, h, kn, en2, min_respo
     return fn + min(max(correction, -2.0 * drop), drop)
 
 
-@njit(cache=True, _nrt=False, inline="always")
+@njit(cache=True, _nrt=False)
 def exit_force(fn, applied_old, h_prev, h_old, h, min_response, external_share):
     """The force (N) applied at an unloading step (h < h_old < h_prev, fn = en2 kn h on
     the law) after which the contact opens: the last kick cut to the part of the step
@@ -189,7 +189,7 @@ def exit_force(fn, applied_old, h_prev, h_old, h, min_response, external_share):
     return fn + min(max(correction, -fn), 0.0)
 
 
-@njit(cache=True, _nrt=False, inline="always")
+@njit(cache=True, _nrt=False)
 def normal_step(fn_old, applied_old, h_prev, h_old, h, kn, en2, approach, new, min_response, external_share):
     """The normal law over one step, with the corrections of the steps that contain an
     event of the impact (the start, the turn from loading to unloading, the opening).
@@ -325,7 +325,7 @@ def tangential_force(tx, ty, tz, nx, ny, nz, vx, vy, vz, dt, kt, mu, fn, spin):
     return fx, fy, fz, dissipated
 
 
-@njit(cache=True, _nrt=False, inline="always")
+@njit(cache=True, _nrt=False)
 def applied_tangential_force(fx, fy, fz, fn, applied, mu, slip_x, slip_y, slip_z, first):
     """The tangential force (N) the step applies, and the friction dissipation (J) it adds.
 

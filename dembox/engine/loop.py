@@ -472,7 +472,7 @@ def _apply_contact(geo, law, st, c, g, step, flags, bound, pair_travel, hit):
     c.force[g, 2] = applied * nz + az
 
 
-@njit(cache=True, _nrt=False, inline='always')
+@njit(cache=True, _nrt=False)
 def _tangential_share(geo, st, c, g, i, j, dt):
     """-dt^2 n . (M_i + M_j) f_t: the second difference of group g's overlap that its
     tangential force of the last step made, through the bodies' masses and rotation (M_b
