@@ -1,7 +1,7 @@
 """The contact law of the paper (Section 2.2), whole: forces, their history, energies.
 
 Nothing else in dembox computes a force or an energy of a contact: the step
-(loop._evaluate_group), the history transfer at a list rebuild (history._retire) and the
+(loop._apply_contact), the history transfer at a list rebuild (history._retire) and the
 energy budget of a run (Simulation.energies) call the functions below.
 
 Normal (Eqs. 1-3), bilinear with history.  While the overlap h grows the force is
@@ -9,6 +9,14 @@ loaded incrementally, dfn = kn dh; when it shrinks the force is on the unloading
 through the origin, fn = en2 kn h.  en2 is the ratio of the energy given back to the
 energy stored in a normal impact.  A contact that takes over an existing overlap
 (docs/physics.md, "Hand-overs") starts on the unloading line: `takeover_force`.
+
+Within the steps (physics version 5; docs/physics.md, "Impacts within the steps").  The
+force a step applies, `fn_applied`, is the law's fn except at the steps where an impact
+starts, turns from loading to unloading or opens: there velocity-Verlet's kick of a whole
+step is corrected for where the event falls within it (`normal_step`, which dispatches to
+`entry_force`, `entry_residual`, `reversal_force` and `exit_force`).  The law's fn stays
+the history.  A sliding contact's tangential force follows the applied normal force
+(`applied_tangential_force`), its stored force the law's.
 
 Tangential (Eq. 4), incremental.  Before the increment the stored force is turned with
 the contact frame, which rotates with the bodies: into the new tangent plane with its
