@@ -208,9 +208,11 @@ def normal_step(fn_old, applied_old, h_prev, h_old, h, kn, en2, approach, new, m
     step earlier); h_old, h_prev: the overlaps one and two steps back; min_response: dt^2
     (1/m_i + 1/m_j) (m/N), what a newton of the contact's force alone does to the second
     difference of the overlap at least; external_share: what gravity against a support
-    and, at a turn, the contact's tangential force did to it (reversal_force).  Returns (fn, applied, h_kept): the law's force at h (the next step's
-    fn_old), the force applied in this step's kick, and the overlap to keep as the next
-    step's h_prev."""
+    and, at a turn, the contact's tangential force did to it (reversal_force).
+
+    Returns (fn, applied, h_kept): the law's force at h (the next step's fn_old), the
+    force applied in this step's kick, and the overlap to keep as the next step's
+    h_prev."""
     if new:
         fn = kn * h
         h_before = h - approach
