@@ -136,20 +136,20 @@ def _core_extent(orient, pick) -> float:
     return float(pick((core @ R.T)[:, 1]))
 
 
-def _simulation(doc):
+def _model(doc):
+    """The model (dembox.model.build_model) of a scenario document: its time step and masses."""
     import tomli_w
 
-    from ..engine.simulation import Simulation
     from ..model import build_model
     from ..scenario import parse_scenario
-    sim = Simulation(build_model(parse_scenario(tomli_w.dumps(copy.deepcopy(doc)), source="<impact>")))
+    return build_model(parse_scenario(tomli_w.dumps(copy.deepcopy(doc)), source="<impact>"))
+
+
+def _simulation(doc):
+    from ..engine.simulation import Simulation
+    sim = Simulation(_model(doc))
     sim.initialise()
     return sim
-
-
-def _kinetic(sim) -> float:
-    e = sim.energies()
-    return e["kinetic"]
 
 
 def measure(case: ImpactCase, phase: float, dt_safety: float | None = None) -> tuple[float, float, int]:
@@ -157,12 +157,11 @@ def measure(case: ImpactCase, phase: float, dt_safety: float | None = None) -> t
     `phase` times the distance flown in a step); dt_safety None: the default."""
     from ..scenario.model import Simulation as SimulationSpec
     safety = SimulationSpec.dt_safety if dt_safety is None else dt_safety
-    probe = _simulation(case_document(case, 0.0, safety))
-    dt = probe.dt
+    dt = _model(case_document(case, 0.0, safety)).time_step.dt
     gap = phase * SPEED * dt
     sim = _simulation(case_document(case, gap, safety))
     m = float(sim.model.geometry.mass[0])
-    before = _kinetic(sim)
+    before = sim.energies()["kinetic"]
     touched, steps, in_contact = False, 0, 0
     limit = int(200.0 / (dt * math.sqrt(case.kn / m))) + 10000
     while steps < limit:
@@ -177,7 +176,7 @@ def measure(case: ImpactCase, phase: float, dt_safety: float | None = None) -> t
     else:
         raise RuntimeError(f"{case.label}: the impact did not end in {limit} steps")
     if not case.gravity:
-        return _kinetic(sim) / before, dt, in_contact
+        return sim.energies()["kinetic"] / before, dt, in_contact
     # a drop: the speed at the contact level, by the energy of the free flight
     y_touch = FLOOR_TOP + _lowest_point(case.body)
     y = float(sim.state.pos[0, 1])
@@ -192,7 +191,7 @@ def reference(case: ImpactCase) -> float:
     if case.analytic:
         if not case.gravity:
             return case.en2
-        mass = float(_simulation(case_document(case, 0.0, 0.25)).model.geometry.mass[0])
+        mass = float(_model(case_document(case, 0.0, 0.25)).geometry.mass[0])
         points = 1 if case.body == "sphere" else 4
         return bilinear_rebound(mass, points * case.kn, case.en2, GRAVITY, SPEED)
     return measure(case, 0.5, REFERENCE_SAFETY)[0]
