@@ -137,6 +137,9 @@ def check(scenario, all_bodies):
     click.echo("contact pairs:")
     for a, b in sc.used_pairs():
         it = sc.interaction(a, b)
+        if not it.collide:
+            click.echo(f"  {a} / {b}: do not collide (collide = false)")
+            continue
         click.echo(f"  {a} / {b}: kn = {it.kn:g} N/m, en2 = {it.en2:g}, kt/kn = {it.kt_kn:g}, mu = {it.mu:g}")
     if sc.stages:
         from .stages import stage_report

@@ -41,9 +41,10 @@ Geometry = namedtuple("Geometry", [
     "body_mesh", "mesh_grid_origin", "mesh_grid_cell", "mesh_cell_base", "mesh_cell_keys", "mesh_cell_start",
     "mesh_cell_face", "shape_face_edges", "shape_edge_face", "shape_edge_flags", "shape_vertex_face",
     "shape_vertex_flags", "edge_opposite", "shape_face_material"])
-#: the contact law, material x material tables of kn (N/m), en2, kt (N/m), mu, and
-#: handover_loading: a take-over starts from zero force (True) or on the unloading line
-Law = namedtuple("Law", ["kn", "en2", "kt", "mu", "handover_loading"], defaults=(False,))
+#: the contact law, material x material tables (nmat, nmat) of kn (N/m), en2, kt (N/m), mu and
+#: collide (int8: 1 where the pair's bodies touch; [[interactions]] collide = false: 0, and no
+#: law), and handover_loading: a take-over starts from zero force (True) or on the unloading line
+Law = namedtuple("Law", ["kn", "en2", "kt", "mu", "collide", "handover_loading"])
 State = namedtuple("State", [
     "pos", "quat", "vel", "angvel", "angvel_half", "angmom", "acc", "angacc", "force", "torque",
     "rot", "world_vertices", "world_normals"])
@@ -355,12 +356,14 @@ def surface_tables(body_shapes, feats, surfaces) -> dict:
 
 def build_law(interactions, mat_index: dict, handover: str = "unloading") -> Law:
     """Material x material tables of kn, en2, kt = kt_kn * kn and mu (zeros where no pair
-    is given); handover: [simulation] handover ("unloading" or "loading")."""
+    is given, or the pair does not collide) and collide (1 for the pairs given a law);
+    handover: [simulation] handover ("unloading" or "loading")."""
     nmat = len(mat_index)
     kn = np.zeros((nmat, nmat))
     en2 = np.ones((nmat, nmat))
     kt = np.zeros((nmat, nmat))
     mu = np.zeros((nmat, nmat))
+    collide = np.zeros((nmat, nmat), np.int8)
     for it in interactions:
         a, b = mat_index[it.pair[0]], mat_index[it.pair[1]]
         for x, y in ((a, b), (b, a)):
@@ -368,7 +371,8 @@ def build_law(interactions, mat_index: dict, handover: str = "unloading") -> Law
             en2[x, y] = it.en2
             kt[x, y] = it.kt_kn * it.kn
             mu[x, y] = it.mu
-    return Law(kn=kn, en2=en2, kt=kt, mu=mu, handover_loading=handover == "loading")
+            collide[x, y] = 1 if getattr(it, "collide", True) else 0
+    return Law(kn=kn, en2=en2, kt=kt, mu=mu, collide=collide, handover_loading=handover == "loading")
 
 
 def shape_from_spec(spec) -> "shp.Shape":

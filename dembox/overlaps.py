@@ -147,7 +147,7 @@ def initial_overlaps(sim) -> OverlapReport:
     st = sim.state
     rep = OverlapReport()
     pair_i, pair_j = broad_phase.body_pairs(geo, st.pos, st.world_vertices, st.world_normals, 0.0,
-                                            sim.active, st.rot, parallel=sim.parallel)
+                                            sim.active, st.rot, parallel=sim.parallel, touch=sim.touch)
     for i, j in zip(pair_i.tolist(), pair_j.tolist()):
         if geo.body_mesh[j] >= 0:
             depth = surface_penetration(geo, st.world_vertices, st.world_normals, i, j)

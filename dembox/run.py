@@ -169,7 +169,8 @@ def model_datasets(model: Model) -> tuple[dict, dict]:
         "name": _string_list(model.material_names),
         "density": np.array([model.scenario.materials[m].density for m in model.material_names]),
     }
-    law = {"kn": model.law.kn, "en2": model.law.en2, "kt": model.law.kt, "mu": model.law.mu}
+    law = {"kn": model.law.kn, "en2": model.law.en2, "kt": model.law.kt, "mu": model.law.mu,
+           "collide": model.law.collide}
     ts = model.time_step
     step = {"dt": float(ts.dt), "critical": float(ts.critical) if math.isfinite(ts.critical) else -1.0,
             # simulation.gravity, not model.gravity (which the current stage may have changed;
@@ -186,7 +187,7 @@ def model_datasets(model: Model) -> tuple[dict, dict]:
         "features/edges": "1", "features/face_start": "1", "features/face_offsets": "1",
         "features/face_vertex": "1", "features/face_normals": "1", "materials/name": "1",
         "materials/density": "kg/m3", "interactions/kn": "N/m", "interactions/en2": "1",
-        "interactions/kt": "N/m", "interactions/mu": "1", "time_step/dt": "s",
+        "interactions/kt": "N/m", "interactions/mu": "1", "interactions/collide": "1", "time_step/dt": "s",
         "time_step/critical": "s", "time_step/skin": "m", "time_step/gravity": "m/s2",
     }
     return groups, units

@@ -405,6 +405,25 @@ def test_used_pairs_name_the_terrain_support(tmp_path):
     assert "terrain supports[0] 'valley'" in str(e.value) and '["brick", "scree"]' in str(e.value)
 
 
+def test_a_block_touches_a_terrain_whole_or_not_at_all(tmp_path):
+    """collide = false with one of a terrain's materials and not its other: refused."""
+    write_asc(tmp_path / "valley.asc", ELEV)
+    write_asc(tmp_path / "cover.asc", np.ones_like(ELEV))
+    d = doc(grid_support(material_file="cover.asc", materials={"1": "scree"}))
+    k = next(n for n, it in enumerate(d["interactions"]) if it["pair"][1] == "scree")
+    d["interactions"][k] = {"pair": d["interactions"][k]["pair"], "collide": False}
+    with pytest.raises(ScenarioError) as e:
+        load_scenario(save(tmp_path, d))
+    assert e.value.key == f"interactions[{k}].collide"
+    assert "whole or not at all" in str(e.value) and "terrain supports[0] 'valley'" in str(e.value)
+    for it in d["interactions"]:            # with neither material, the terrain is passed through
+        if it.get("pair", [None])[0] == "brick" and "collide" not in it and it["pair"][1] != "brick":
+            for key in ("kn", "en2", "kt_kn", "mu"):
+                it.pop(key)
+            it["collide"] = False
+    load_scenario(save(tmp_path, d))
+
+
 # --------------------------------------------------------------------------- bad input
 def _bad_obj(tmp_path, text):
     (tmp_path / "gully.obj").write_text(text)

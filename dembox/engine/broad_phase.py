@@ -29,6 +29,11 @@ CoreBoxes = namedtuple("CoreBoxes", ["use", "centre", "half"])
 CellGrid = namedtuple("CellGrid", ["reach", "cells", "order", "sorted_keys"])
 #: the pairs, counted (write False: counts per body) or written at offsets into pair_i, pair_j
 PairOutput = namedtuple("PairOutput", ["write", "offsets", "counts", "pair_i", "pair_j"])
+#: which bodies may touch at all ([[interactions]] collide = false: touch_tables): collide
+#: (nmat, nmat) int8 by material, support (nmat, nbody) int8 whether a body of material m
+#: touches support j (its own material or one of its triangles'), free_free whether any two
+#: free bodies of the scene can touch
+Touch = namedtuple("Touch", ["collide", "support", "free_free"])
 
 CELL_BITS = 21
 CELL_OFFSET = 1 << (CELL_BITS - 1)
@@ -157,10 +162,11 @@ def _boxes_separated(i, j, geo, poses, boxes, margin):
 
 
 @njit(cache=True, _nrt=False, inline='always')
-def _free_pairs_of(i, geo, poses, boxes, grid, skin, out, base):
+def _free_pairs_of(i, geo, poses, boxes, grid, touch, skin, out, base):
     """Free partners j > i of body i within reach (27 cells around i; the three cells
-    of each (x, y) column have consecutive keys: one search per column): bounding
-    spheres closer than r_i + r_j + skin, then (use_boxes) oriented core boxes."""
+    of each (x, y) column have consecutive keys: one search per column) whose materials
+    collide (touch): bounding spheres closer than r_i + r_j + skin, then (use_boxes)
+    oriented core boxes."""
     pos = poses.pos
     use_boxes = boxes.use
     reach, cells, order, sorted_keys = grid
@@ -184,7 +190,7 @@ def _free_pairs_of(i, geo, poses, boxes, grid, skin, out, base):
                 while k < nfree and sorted_keys[k] <= last:
                     j = order[k]
                     k += 1
-                    if j <= i:
+                    if j <= i or touch.collide[geo.material[i], geo.material[j]] == 0:
                         continue
                     r = reach[i] + reach[j] + skin
                     ddx = pos[i, 0] - pos[j, 0]
@@ -211,9 +217,9 @@ def _free_pairs_of(i, geo, poses, boxes, grid, skin, out, base):
 
 
 @njit(cache=True, _nrt=False)
-def _pairs_range(geo, poses, boxes, grid, skin, active, out, start, stop, surf):
+def _pairs_range(geo, poses, boxes, grid, touch, skin, active, out, start, stop, surf):
     """Count (out.write False: into out.counts) or write (at out.offsets) the pairs of the
-    free bodies start..stop-1."""
+    free bodies start..stop-1 (only those that can touch: touch)."""
     nfree = geo.nfree
     nbody = geo.radius.shape[0]
     for i in range(start, stop):
@@ -223,10 +229,11 @@ def _pairs_range(geo, poses, boxes, grid, skin, active, out, start, stop, surf):
             if not out.write:
                 out.counts[i] = 0
             continue
-        if nfree > 1:
-            n = _free_pairs_of(i, geo, poses, boxes, grid, skin, out, base)
+        if nfree > 1 and touch.free_free:
+            n = _free_pairs_of(i, geo, poses, boxes, grid, touch, skin, out, base)
         for j in range(nfree, nbody):
-            if active[j] != 0 and _support_touches(i, j, geo, poses, boxes, skin, surf):
+            if (active[j] != 0 and touch.support[geo.material[i], j] != 0
+                    and _support_touches(i, j, geo, poses, boxes, skin, surf)):
                 if out.write:
                     out.pair_i[base + n] = i
                     out.pair_j[base + n] = j
@@ -236,24 +243,50 @@ def _pairs_range(geo, poses, boxes, grid, skin, active, out, start, stop, surf):
 
 
 @njit(cache=True, parallel=True, _nrt=False)
-def _pairs_parallel(geo, poses, boxes, grid, skin, active, out, surf):
+def _pairs_parallel(geo, poses, boxes, grid, touch, skin, active, out, surf):
     """Count or write (out.write) the pairs of every free body, in chunks of BODY_CHUNK
     bodies, in threads."""
     n = geo.nfree
     for k in prange((n + BODY_CHUNK - 1) // BODY_CHUNK):
         start = np.int64(k) * BODY_CHUNK
-        _pairs_range(geo, poses, boxes, grid, skin, active, out, start, min(n, start + BODY_CHUNK), surf)
+        _pairs_range(geo, poses, boxes, grid, touch, skin, active, out, start, min(n, start + BODY_CHUNK), surf)
 
 
-def _pairs_all(geo, poses, boxes, grid, skin, active, out, parallel, surf):
+def _pairs_all(geo, poses, boxes, grid, touch, skin, active, out, parallel, surf):
     """The pairs of every free body: in threads, or (a serial scene: a few chunks) the
     chunks in turn from here, with no kernel of its own to compile."""
     if parallel:
-        _pairs_parallel(geo, poses, boxes, grid, skin, active, out, surf)
+        _pairs_parallel(geo, poses, boxes, grid, touch, skin, active, out, surf)
         return
     n = int(geo.nfree)
     for start in range(0, n, BODY_CHUNK):
-        _pairs_range(geo, poses, boxes, grid, skin, active, out, start, min(n, start + BODY_CHUNK), surf)
+        _pairs_range(geo, poses, boxes, grid, touch, skin, active, out, start, min(n, start + BODY_CHUNK), surf)
+
+
+def touch_tables(geo, collide=None) -> Touch:
+    """Which bodies may touch (Touch) from the law's collide table (nmat, nmat; None: every
+    pair of materials).  A support touches a material when its own material or one of its
+    terrain triangles' does (the triangles that do not are left out in the narrow phase)."""
+    mats = np.asarray(geo.material, np.int64)
+    nfree = int(geo.nfree)
+    nbody = mats.shape[0]
+    nmat = int(mats.max(initial=-1)) + 1
+    fm = np.asarray(geo.shape_face_material, np.int64)
+    nmat = max(nmat, int(fm.max(initial=-1)) + 1)
+    if collide is None:
+        collide = np.ones((nmat, nmat), np.int8)
+    collide = np.ascontiguousarray(collide, np.int8)
+    support = np.zeros((collide.shape[0], nbody), np.int8)
+    for j in range(nfree, nbody):
+        support[:, j] = collide[:, mats[j]]
+        if geo.body_mesh[j] >= 0:
+            s = int(geo.shape_index[j])
+            tri = fm[geo.shape_face_start[s]:geo.shape_face_start[s + 1]]
+            for m in np.unique(tri[tri >= 0]):
+                support[:, j] |= collide[:, m]
+    free = np.unique(mats[:nfree])
+    free_free = bool(nfree > 1 and np.any(collide[np.ix_(free, free)] != 0))
+    return Touch(collide, support, free_free)
 
 
 def shape_boxes(geo):
@@ -264,7 +297,7 @@ def shape_boxes(geo):
     return np.ascontiguousarray(0.5 * (lo + hi)), np.ascontiguousarray(0.5 * (hi - lo))
 
 
-def body_pairs(geo, pos, wv, wn, skin, active, rot=None, parallel=True, boxes=None):
+def body_pairs(geo, pos, wv, wn, skin, active, rot=None, parallel=True, boxes=None, touch=None):
     """Sorted (i, j) pairs, i < j, of bodies that may touch before the next rebuild.
 
     active[b] = 0 takes body b out of the scene (a support removed by a stage, a free
@@ -274,7 +307,10 @@ def body_pairs(geo, pos, wv, wn, skin, active, rot=None, parallel=True, boxes=No
     are close are also tested with their oriented core boxes, which drops most
     of the false neighbours of elongated bodies.  parallel: in threads (False: the serial
     kernel, the same pairs).  boxes: shape_boxes(geo), when the caller keeps it (it
-    scans every vertex of every shape, a terrain's too)."""
+    scans every vertex of every shape, a terrain's too).  touch: touch_tables(geo,
+    law.collide), which pairs may touch at all (None: every pair)."""
+    if touch is None:
+        touch = touch_tables(geo)
     nfree = int(geo.nfree)
     reach = np.ascontiguousarray(geo.core_radius + geo.radius)
     cell = 2.0 * float(np.max(reach[:nfree], initial=0.0)) + skin
@@ -301,12 +337,12 @@ def body_pairs(geo, pos, wv, wn, skin, active, rot=None, parallel=True, boxes=No
     poses = Poses(pos, wv, wn, rot)
     boxes = CoreBoxes(use_boxes, box_c, box_h)
     grid = CellGrid(reach, cells, order, sorted_keys)
-    _pairs_all(geo, poses, boxes, grid, skin, active, PairOutput(False, empty, counts, empty, empty), parallel,
-               surf)
+    _pairs_all(geo, poses, boxes, grid, touch, skin, active, PairOutput(False, empty, counts, empty, empty),
+               parallel, surf)
     offsets = np.zeros(nfree + 1, np.int64)
     np.cumsum(counts, out=offsets[1:])
     pair_i = np.empty(int(offsets[nfree]), np.int64)
     pair_j = np.empty(int(offsets[nfree]), np.int64)
-    _pairs_all(geo, poses, boxes, grid, skin, active, PairOutput(True, offsets, counts, pair_i, pair_j), parallel,
-               surf)
+    _pairs_all(geo, poses, boxes, grid, touch, skin, active, PairOutput(True, offsets, counts, pair_i, pair_j),
+               parallel, surf)
     return pair_i, pair_j

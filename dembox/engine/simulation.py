@@ -157,6 +157,9 @@ class Simulation:
         # threads pay off from a few dozen bodies; below, the serial kernels (same results)
         self.parallel = model.nfree >= PARALLEL_MIN_BODIES
         self.law = model.law
+        #: which bodies may touch at all (broad_phase.touch_tables of the law's collide table;
+        #: the stages change the law's numbers, never which pairs collide)
+        self.touch = broad_phase.touch_tables(model.geometry, model.law.collide)
         #: the scene can have edge-edge groups (loop.scene_has_edge_pairs): the kernel variant
         #: with the edge narrow phase (a rebuild that finds one switches to it)
         self.edges = loop.scene_has_edge_pairs(model.geometry)
@@ -292,7 +295,7 @@ class Simulation:
             self._shape_boxes = broad_phase.shape_boxes(geo)
         pair_i, pair_j = broad_phase.body_pairs(geo, st.pos, st.world_vertices, st.world_normals, self.skin,
                                                 self.active, st.rot, parallel=self.parallel,
-                                                boxes=self._shape_boxes)
+                                                boxes=self._shape_boxes, touch=self.touch)
         lists = groups.build_groups(geo, st, self.skin, pair_i, pair_j, self.group_workspace,
                                     parallel=self.parallel)
         new = uninitialised_contacts(lists.body_i.shape[0])

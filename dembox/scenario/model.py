@@ -54,6 +54,8 @@ class Interaction:
     en2: float                # unloading / loading stiffness, in (0, 1]
     kt_kn: float              # kt / kn
     mu: float                 # Coulomb friction coefficient
+    collide: bool = True      # False: the pair's bodies pass through each other (no law; the
+                              # law's numbers are then 0, 1, 0, 0)
 
     def involves(self, a: str, b: str) -> bool:
         return (self.pair[0], self.pair[1]) in ((a, b), (b, a))

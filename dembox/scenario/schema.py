@@ -31,6 +31,7 @@ from .model import (
     ShapeSpec,
     Simulation,
     SupportSpec,
+    _material_witnesses,
     _pair_key,
     _used_pairs_with_witness,
 )
@@ -56,7 +57,8 @@ SNAPSHOT_FIELDS = ("position", "orientation", "velocity", "angular_velocity", "c
                    "contact_torque", "coordination")
 REQUIRED_SNAPSHOT_FIELDS = ("position", "orientation")
 MATERIAL_KEYS = ("density",)
-INTERACTION_KEYS = ("pair", "kn", "en2", "kt_kn", "mu")
+INTERACTION_KEYS = ("pair", "kn", "en2", "kt_kn", "mu", "collide")
+LAW_KEYS = ("kn", "en2", "kt_kn", "mu")
 SHAPE_TYPES = ("box", "polyhedron", "sphere", "mesh", "points", "rockable", "random_rock")
 SHAPE_KEYS = {
     "box": ("type", "size", "radius", "bevel_deg", "bevel_faces"),
@@ -88,7 +90,7 @@ SUPPORT_KEYS = {
 TERRAIN_DIGEST_KEY = "file_sha256"
 STAGE_KEYS = ("name", "duration", "until", "max_duration", "rest_kinetic_energy", "rest_time",
               "gravity", "interactions", "remove", "save_state")
-STAGE_INTERACTION_KEYS = INTERACTION_KEYS
+STAGE_INTERACTION_KEYS = ("pair",) + LAW_KEYS
 FILL_TYPES = ("random", "ordered", "jointed")
 _FILL_COMMON = ("name", "type", "container", "shape", "material", "count", "bulk_volume",
                 "bulk_density", "bottom", "seed", "gap", "fractions", "fractions_by", "sizes")
@@ -437,6 +439,16 @@ def _parse_interactions(ctx: _Ctx, doc: dict, materials: dict) -> tuple[Interact
             raise ctx.err(pk, f"a material pair not already given (interactions[{j}] has "
                               f"{_show(items[j]['pair'])})", _show(pair))
         seen[key] = i
+        collide = t.get("collide", True)
+        if not isinstance(collide, bool):
+            raise ctx.err(f"{p}.collide", "true or false (whether the pair's bodies touch)", _describe(collide))
+        if not collide:
+            given = [k for k in LAW_KEYS if k in t]
+            if given:
+                raise ctx.err(f"{p}.{given[0]}", "no contact law for a pair that does not collide (collide = "
+                              "false: its bodies pass through each other)", ", ".join(given))
+            out.append(Interaction(pair=(pair[0], pair[1]), kn=0.0, en2=1.0, kt_kn=0.0, mu=0.0, collide=False))
+            continue
         kn = _positive(ctx, _require(ctx, t, "kn", p, "a positive stiffness in N/m"),
                        f"{p}.kn", "a positive stiffness in N/m")
         en2_what = "a number in (0, 1] (unloading / loading stiffness)"
@@ -449,6 +461,31 @@ def _parse_interactions(ctx: _Ctx, doc: dict, materials: dict) -> tuple[Interact
                            f"{p}.mu", "a friction coefficient >= 0")
         out.append(Interaction(pair=(pair[0], pair[1]), kn=kn, en2=en2, kt_kn=kt_kn, mu=mu))
     return tuple(out)
+
+
+def _check_terrain_collide(ctx: _Ctx, interactions, bodies, supports, fills) -> None:
+    """A block material touches a terrain surface whole or not at all: collide must be the
+    same for its pairs with every material of the surface (the narrow phase does not tell
+    one triangle's material from another's before it has found the contact)."""
+    index = {_pair_key(*it.pair): (k, it) for k, it in enumerate(interactions)}
+    free = []
+    for _, material, _who in _material_witnesses(bodies, fills):
+        if material not in free:
+            free.append(material)
+    for sup in supports:
+        if not getattr(sup, "is_terrain", False):
+            continue
+        mats = sup.all_materials() if hasattr(sup, "all_materials") else (sup.material,)
+        for m in free:
+            entries = [index[_pair_key(m, sm)] for sm in mats if _pair_key(m, sm) in index]
+            flags = {it.collide for _, it in entries}
+            if len(flags) > 1:
+                k, it = next((k, it) for k, it in entries if not it.collide)
+                yes = next(it for _, it in entries if it.collide)
+                raise ctx.err(f"interactions[{k}].collide",
+                              f"the same for every material of the terrain supports[{sup.index}] '{sup.name}' "
+                              f"({_show(list(yes.pair))} collides): a block touches a terrain surface whole "
+                              "or not at all", "false")
 
 
 def _known(what: str, name: str, table: dict) -> str:
@@ -1324,6 +1361,9 @@ def _parse_stage_interactions(ctx: _Ctx, raw: Any, p: str, materials: dict,
         if key not in by_pair:
             raise ctx.err(f"{q}.pair", "a material pair given in [[interactions]] (a stage overrides "
                           "base values)", _show(pair))
+        if not by_pair[key].collide:
+            raise ctx.err(f"{q}.pair", "a pair that collides (a stage changes the law of a colliding pair; "
+                          "[[interactions]] gives this one collide = false)", _show(pair))
         if key in seen:
             raise ctx.err(f"{q}.pair", f"a material pair not already overridden in this stage "
                           f"({p}.interactions[{seen[key]}])", _show(pair))
@@ -1605,6 +1645,7 @@ def parse_scenario(text: str, source: str = "<string>", load_files: bool = True,
         if key not in pairs:
             raise ctx.err("interactions",
                           f"an entry with pair = {json.dumps([a, b])} ({reason})", "none")
+    _check_terrain_collide(ctx, interactions, bodies, supports, fills)
 
     stages = _parse_stages(ctx, doc, simulation, materials, interactions, supports, nfree)
     if stages:
