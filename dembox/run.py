@@ -271,7 +271,7 @@ class Rows:
 def checkpoint_units() -> dict:
     units = {name: STATE_UNITS[name] for name in STATE_FIELDS}
     units.update({"contact_" + k: CONTACT_UNITS[k] for k in CONTACT_FIELDS})
-    units.update({"feature_type": "1", "feature_index": "1", "feature_index_space": "1", "ref_pos": "m", "ref_quat": "1", "travel": "m", "active": "1",
+    units.update({"feature_type": "1", "feature_index": "1", "feature_index_space": "1", "ref_pos": "m", "ref_quat": "1", "travel": "m", "body_skin": "m", "active": "1",
                   "counts": "1", "energy_acc": "J",
                   "initial_energy": "J", "energy_guard_min": "J", "step": "1", "time": "s", "dt": "s"})
     units.update(STAGE_CHECKPOINT_UNITS)

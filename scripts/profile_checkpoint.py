@@ -80,7 +80,7 @@ def class_costs(sim, reps: int = 7) -> dict:
     n = sim.model.nfree
     # the serial contacts kernel, dt 0, skipping on (as before the kernels had variants)
     phases = loop.step_kernels(False, sim.edges)
-    params = StepParams(0.0, sim.model.gravity, float(sim.skin), True)
+    params = StepParams(0.0, sim.model.gravity, True)
     apart = c.gap_ref > np.repeat(sim.pairs.travel, np.diff(sim.pairs.start)) * (1.0 + 1e-12) + 1e-15
     touching = c.kind != 0
     edge = c.side == 2

@@ -1,10 +1,13 @@
 """The broad phase: which bodies may touch before the next rebuild.
 
-Rebuilt only when some body has moved (translation plus the sweep of its vertices by
-rotation) more than half the skin since the last build, so every pair that can come
-within contact before the next rebuild is listed: no contact is ever found late.
+Each free body b has its own skin s_b (Simulation.body_skin: the configured skin, more
+for a fast body), and the lists are rebuilt only when some body has moved (translation
+plus the sweep of its vertices by rotation) more than half its skin since the last
+build.  A pair of free bodies is listed within (s_i + s_j) / 2 of touching, a body and
+a support within s_i, so every pair that can come within contact before the next
+rebuild is listed: no contact is ever found late.
 
-Free bodies are hashed into cubic cells of side 2 * (largest reach) + skin (reach = core
+Free bodies are hashed into cubic cells of side 2 * (largest reach) + (largest skin) (reach = core
 circumradius + radius); each body looks only at the 27 cells around it.  Fixed bodies
 (supports) are not put in cells, however large: each free body is tested against each
 support by the distance from its centre to the support's core.  Fixed bodies are never
@@ -165,8 +168,8 @@ def _boxes_separated(i, j, geo, poses, boxes, margin):
 def _free_pairs_of(i, geo, poses, boxes, grid, touch, skin, out, base):
     """Free partners j > i of body i within reach (27 cells around i; the three cells
     of each (x, y) column have consecutive keys: one search per column) whose materials
-    collide (touch): bounding spheres closer than r_i + r_j + skin, then (use_boxes)
-    oriented core boxes."""
+    collide (touch): bounding spheres closer than r_i + r_j + (s_i + s_j) / 2 (skin: per
+    body), then (use_boxes) oriented core boxes."""
     pos = poses.pos
     use_boxes = boxes.use
     reach, cells, order, sorted_keys = grid
@@ -192,13 +195,14 @@ def _free_pairs_of(i, geo, poses, boxes, grid, touch, skin, out, base):
                     k += 1
                     if j <= i or touch.collide[geo.material[i], geo.material[j]] == 0:
                         continue
-                    r = reach[i] + reach[j] + skin
+                    margin = 0.5 * (skin[i] + skin[j])
+                    r = reach[i] + reach[j] + margin
                     ddx = pos[i, 0] - pos[j, 0]
                     ddy = pos[i, 1] - pos[j, 1]
                     ddz = pos[i, 2] - pos[j, 2]
                     if ddx * ddx + ddy * ddy + ddz * ddz < r * r:
                         if use_boxes and _boxes_separated(i, j, geo, poses, boxes,
-                                                          geo.radius[i] + geo.radius[j] + skin):
+                                                          geo.radius[i] + geo.radius[j] + margin):
                             continue
                         if write:
                             pair_i[base + n] = i
@@ -233,7 +237,7 @@ def _pairs_range(geo, poses, boxes, grid, touch, skin, active, out, start, stop,
             n = _free_pairs_of(i, geo, poses, boxes, grid, touch, skin, out, base)
         for j in range(nfree, nbody):
             if (active[j] != 0 and touch.support[geo.material[i], j] != 0
-                    and _support_touches(i, j, geo, poses, boxes, skin, surf)):
+                    and _support_touches(i, j, geo, poses, boxes, skin[i], surf)):
                 if out.write:
                     out.pair_i[base + n] = i
                     out.pair_j[base + n] = j
@@ -297,8 +301,22 @@ def shape_boxes(geo):
     return np.ascontiguousarray(0.5 * (lo + hi)), np.ascontiguousarray(0.5 * (hi - lo))
 
 
+def body_skins(geo, skin) -> np.ndarray:
+    """The skin of every body (nbody,) m: `skin` itself when it is such an array, else
+    the number for all."""
+    nbody = geo.radius.shape[0]
+    if np.ndim(skin) == 0:
+        return np.full(nbody, float(skin))
+    out = np.ascontiguousarray(skin, float)
+    if out.shape != (nbody,):
+        raise ValueError(f"one skin per body expected ({nbody}), got shape {out.shape}")
+    return out
+
+
 def body_pairs(geo, pos, wv, wn, skin, active, rot=None, parallel=True, boxes=None, touch=None):
     """Sorted (i, j) pairs, i < j, of bodies that may touch before the next rebuild.
+
+    skin: m, one number, or one per body (body_skins; a support's is not used).
 
     active[b] = 0 takes body b out of the scene (a support removed by a stage, a free
     body that left the domain: Simulation.mark_left_domain); such free bodies are not
@@ -312,8 +330,9 @@ def body_pairs(geo, pos, wv, wn, skin, active, rot=None, parallel=True, boxes=No
     if touch is None:
         touch = touch_tables(geo)
     nfree = int(geo.nfree)
+    skin = body_skins(geo, skin)
     reach = np.ascontiguousarray(geo.core_radius + geo.radius)
-    cell = 2.0 * float(np.max(reach[:nfree], initial=0.0)) + skin
+    cell = 2.0 * float(np.max(reach[:nfree], initial=0.0)) + float(np.max(skin[:nfree], initial=0.0))
     inside = active[:nfree] != 0
     # bodies that left the domain may be far away: no cell (their cell numbers are not used)
     cells = np.floor(np.where(inside[:, None], pos[:nfree], 0.0) / cell).astype(np.int64)

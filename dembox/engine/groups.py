@@ -2,7 +2,8 @@
 
 For each body pair of the broad phase (broad_phase.py): every vertex of either body
 that comes within r_i + r_j + skin of the other core makes a group listing the features
-of the other body within that distance; every pair of edges within that distance makes
+of the other body within that distance (skin: the pair's, (s_i + s_j) / 2 for two free
+bodies, s_i against a support, from the per-body skins of the broad phase); every pair of edges within that distance makes
 an edge-edge group.  Groups are sorted by (i, j, sub-key), the sub-key being the
 contact identity of detection.py; their force history is carried over from the
 previous list by history.py.  pair_blocks derives the groups' pair blocks (model.Pairs).
@@ -14,6 +15,7 @@ from numba import njit, prange
 
 from ..model import Features
 from .arrays import write_group
+from .broad_phase import body_skins
 from .detection import SIDE_EDGE_EDGE, SIDE_VERTEX_OF_I, SIDE_VERTEX_OF_J, segment_distance2
 from .listing import box_gap2, boxes_apart, core_box, list_shape_features, to_local
 from .records import GroupLists
@@ -133,12 +135,13 @@ def pair_groups(i, j, geo, st, skin, local, write, g_cap, f_cap, g, f, out_g, ou
 @njit(cache=True, _nrt=False)
 def _groups_of_pair(i, j, geo, st, skin, local, write, g_cap, f_cap, g, f, out_g, out_f, surf):
     """pair_groups, or surface.surface_pair_groups when j is a terrain surface; surf:
-    surface.surfaces_of."""
+    surface.surfaces_of; skin: per body (the pair's: (s_i + s_j) / 2, s_i for a support)."""
+    margin = skin[i] if j >= geo.nfree else 0.5 * (skin[i] + skin[j])
     if surf is None:
-        return pair_groups(i, j, geo, st, skin, local, write, g_cap, f_cap, g, f, out_g, out_f)
+        return pair_groups(i, j, geo, st, margin, local, write, g_cap, f_cap, g, f, out_g, out_f)
     if geo.body_mesh[j] >= 0:
-        return surface_pair_groups(i, j, geo, st, skin, local, write, g_cap, f_cap, g, f, out_g, out_f)
-    return pair_groups(i, j, geo, st, skin, local, write, g_cap, f_cap, g, f, out_g, out_f)
+        return surface_pair_groups(i, j, geo, st, margin, local, write, g_cap, f_cap, g, f, out_g, out_f)
+    return pair_groups(i, j, geo, st, margin, local, write, g_cap, f_cap, g, f, out_g, out_f)
 
 
 @njit(cache=True, _nrt=False)
@@ -242,7 +245,9 @@ def build_groups(geo, st, skin, pair_i, pair_j, workspace=None, parallel=True) -
     scratch; a second pass copies them to their final offsets (or computes
     again the rare chunks that did not fit).  The kernels run without
     reference counting (they allocate nothing); parallel: in threads (False: the serial
-    kernels, the same groups)."""
+    kernels, the same groups).  skin: m, one number or one per body
+    (broad_phase.body_skins)."""
+    skin = body_skins(geo, skin)
     ws = workspace if workspace is not None else GroupWorkspace()
     npairs = pair_i.shape[0]
     n_chunks = (npairs + PAIR_CHUNK - 1) // PAIR_CHUNK

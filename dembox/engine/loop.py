@@ -663,16 +663,15 @@ _evaluate_chunk_without_edges = _make_evaluate_chunk(False)
 # ---------------------------------------------------------------- the step
 
 @njit(cache=True, _nrt=False, inline='always')
-def _step_status(geo, verlet, flags, skin):
+def _step_status(geo, verlet, flags):
     """After a step: STATUS_NONFINITE / STATUS_LOST_CONTACT when a flag is set,
-    STATUS_REBUILD when the next drift would take some active body more than skin / 2
-    from where it was at the last rebuild, else STATUS_OK."""
+    STATUS_REBUILD when the next drift would take some active body more than half its
+    skin (verlet.skin) from where it was at the last rebuild, else STATUS_OK."""
     for b in range(geo.nfree):
         if flags[b] != 0:
             return STATUS_NONFINITE if flags[b] == FLAG_NONFINITE else STATUS_LOST_CONTACT
-    limit = 0.5 * skin
     for b in range(geo.nfree):
-        if verlet.moved[b] > limit and verlet.active[b] != 0:
+        if verlet.moved[b] > 0.5 * verlet.skin[b] and verlet.active[b] != 0:
             return STATUS_REBUILD
     return STATUS_OK
 
@@ -746,7 +745,7 @@ def _make_advance(parallel, edges):
         """Run up to n_steps steps; scratch.counts[0] is the step counter.
 
         Returns (status, steps_done): STATUS_REBUILD after a step when the next drift
-        would take some active body more than skin / 2 from where it was at the last
+        would take some active body more than half its skin from where it was at the last
         rebuild (the caller rebuilds the lists and calls again); STATUS_NONFINITE when
         a value is not finite; STATUS_LOST_CONTACT when a deep contact could not be
         followed (scratch.flags say which bodies).
@@ -782,7 +781,7 @@ def _make_advance(parallel, edges):
                 for k in range(nb):
                     _kick_check_chunk(geo, st, step, verlet, scratch.flags, k)
             scratch.counts[0] += 1
-            status = _step_status(geo, verlet, scratch.flags, step.skin)
+            status = _step_status(geo, verlet, scratch.flags)
             if status != STATUS_OK:
                 return status, s + 1
         return STATUS_OK, n_steps

@@ -22,14 +22,15 @@ ContactSet = namedtuple("ContactSet", ["contacts", "hot", "features", "pairs"])
 #: the next drift; travel (nf, 2) m: [:, 0] the body's odometer since the rebuild (a
 #: diagnostic), [:, 1] the displacement bound of the next (or the last) step; active (nb,)
 #: int64, 0 for a body out of the scene (a support removed, a free body that left the
-#: domain: it triggers no rebuild)
-VerletRef = namedtuple("VerletRef", ["ref_pos", "ref_quat", "moved", "travel", "active"])
+#: domain: it triggers no rebuild); skin (nb,) m, each body's skin at the rebuild (the
+#: lists hold every pair within (s_i + s_j) / 2, s_i against a support: a rebuild when
+#: some body would be more than half its skin from its place at the rebuild)
+VerletRef = namedtuple("VerletRef", ["ref_pos", "ref_quat", "moved", "travel", "active", "skin"])
 
 #: the parameters of a step, read by every kernel, changed by none: dt (s; 0 for the
-#: start-up evaluation), gravity (3,) m/s2, skin (m, the Verlet skin: a rebuild when some
-#: body would be more than skin / 2 from its place at the rebuild), skip (leave out the
-#: contact groups proven apart: exact, the same results either way)
-StepParams = namedtuple("StepParams", ["dt", "gravity", "skin", "skip"])
+#: start-up evaluation), gravity (3,) m/s2, skip (leave out the contact groups proven
+#: apart: exact, the same results either way)
+StepParams = namedtuple("StepParams", ["dt", "gravity", "skip"])
 
 #: what the kernels write besides the state: counts (2,) int64 [steps, rebuilds]; flags
 #: (nf,) int64 per free body, nonzero stops the run (loop.FLAG_*); work (G,) int64, the

@@ -18,6 +18,11 @@ from .detection import KIND_NAMES, SIDE_EDGE_EDGE
 from .records import ContactSet, StepParams, StepScratch, VerletRef
 
 PARALLEL_MIN_BODIES = 32
+#: a fast body's skin at a rebuild: what its last step's displacement bound covers in this
+#: many steps (at least the configured skin, at most the body's reach: core circumradius
+#: plus radius, or the skin if larger), so that the lists of a fast body last about half
+#: as many steps, whatever its speed
+SKIN_STEPS = 48
 _INT_FIELDS = {"body_i", "body_j", "key", "side", "vertex", "other", "feat_start", "feat_stop", "kind", "material"}
 _VEC_FIELDS = {"ft", "point", "normal", "force"}
 
@@ -143,7 +148,10 @@ class Simulation:
         #: their dense copy while the kernels run (empty outside _hot_groups)
         self.hot = empty_contacts(0)
         self.dt = model.time_step.dt
+        #: the configured Verlet skin (m): every body's at least (next_skins)
         self.skin = model.skin
+        #: each body's skin at the last rebuild (m; records.VerletRef; supports: unused)
+        self.body_skin = np.full(nb, float(model.skin))
         self.initial_energy = None
         # the energy guard: the lowest mechanical energy seen by check_energy since the reference
         # `initial_energy` was taken (None until the first check; restarts with a new reference)
@@ -175,14 +183,14 @@ class Simulation:
     def verlet(self) -> VerletRef:
         """The Verlet-list reference and trigger arrays (records.VerletRef), the
         Simulation's own arrays (the kernels update them in place)."""
-        return VerletRef(self.ref_pos, self.ref_quat, self.moved, self.travel, self.active)
+        return VerletRef(self.ref_pos, self.ref_quat, self.moved, self.travel, self.active, self.body_skin)
 
     def step_params(self, start_up: bool = False) -> StepParams:
         """The step's parameters (records.StepParams); start_up: the evaluation at t = 0
         (dt 0, every group evaluated)."""
         if start_up:
-            return StepParams(0.0, self.model.gravity, float(self.skin), False)
-        return StepParams(float(self.dt), self.model.gravity, float(self.skin), bool(self.skip_apart))
+            return StepParams(0.0, self.model.gravity, False)
+        return StepParams(float(self.dt), self.model.gravity, bool(self.skip_apart))
 
     def scratch(self) -> StepScratch:
         return StepScratch(self.counts, self.flags, self.work)
@@ -293,10 +301,11 @@ class Simulation:
         self.mark_left_domain()
         if self._shape_boxes is None:
             self._shape_boxes = broad_phase.shape_boxes(geo)
-        pair_i, pair_j = broad_phase.body_pairs(geo, st.pos, st.world_vertices, st.world_normals, self.skin,
+        skins = self.next_skins()
+        pair_i, pair_j = broad_phase.body_pairs(geo, st.pos, st.world_vertices, st.world_normals, skins,
                                                 self.active, st.rot, parallel=self.parallel,
                                                 boxes=self._shape_boxes, touch=self.touch)
-        lists = groups.build_groups(geo, st, self.skin, pair_i, pair_j, self.group_workspace,
+        lists = groups.build_groups(geo, st, skins, pair_i, pair_j, self.group_workspace,
                                     parallel=self.parallel)
         new = uninitialised_contacts(lists.body_i.shape[0])
         for name in lists._fields[:-1]:
@@ -319,6 +328,7 @@ class Simulation:
         self.pairs = self._pairs_of(new)
         self.ref_pos[...] = st.pos
         self.ref_quat[...] = st.quat
+        self.body_skin[...] = skins
         self.travel[:, 0] = 0.0              # the body odometers restart (a diagnostic)
         self.counts[1] += 1
         if lost and not removing_supports:
@@ -326,6 +336,21 @@ class Simulation:
             raise EngineError(self._deep_message(
                 f"{lost} contact(s) deeper than the sum of the radii lost their candidate features at a "
                 f"list rebuild (the deepest {ratio:.2f} x the sum of the radii)", np.unique(old.body_i[deep_old])))
+
+    def next_skins(self) -> np.ndarray:
+        """The bodies' skins for a rebuild now (m, nbody): the configured skin, or for a
+        body whose last step's displacement bound (travel[:, 1]) times SKIN_STEPS is more,
+        that, up to its reach (core circumradius plus radius; the skin if larger).  The
+        lists then hold every pair within (s_i + s_j) / 2 (s_i against a support) and last
+        until some body has moved half its skin: a fast body no longer rebuilds the lists
+        of the whole scene every few steps (a slow one keeps the configured skin)."""
+        geo = self.model.geometry
+        n = self.model.nfree
+        out = np.full(self.model.nbody, float(self.skin))
+        reach = geo.core_radius[:n] + geo.radius[:n]
+        wanted = SKIN_STEPS * self.travel[:n, 1]
+        out[:n] = np.maximum(self.skin, np.minimum(wanted, np.maximum(reach, self.skin)))
+        return out
 
     def initialise(self) -> None:
         geo = self.model.geometry
@@ -383,12 +408,13 @@ class Simulation:
                 self.rebuild()
                 loop.displacement_since_rebuild(m.geometry, self.state, self.verlet(), self.dt)
                 inside = self.active[: m.nfree] != 0
-                if np.any(inside & (self.moved[: m.nfree] > 0.5 * self.skin)):
-                    b = int(np.argmax(np.where(inside, self.moved[: m.nfree], -1.0)))
+                half = 0.5 * self.body_skin[: m.nfree]
+                if np.any(inside & (self.moved[: m.nfree] > half)):
+                    b = int(np.argmax(np.where(inside, self.moved[: m.nfree] - half, -np.inf)))
                     raise EngineError(
                         f"body {b} moves {self.moved[b]:.3g} m in one step (t = {self.time:.6g} s), more "
-                        f"than half the Verlet skin ({self.skin:.3g} m): contacts could be missed; "
-                        "lower dt or raise simulation.skin")
+                        f"than half its Verlet skin ({self.body_skin[b]:.3g} m, as large as its size allows): "
+                        "contacts could be missed; lower dt or raise simulation.skin")
 
     # ------------------------------------------------------------------ the domain
     def left_domain_margin(self) -> float:
@@ -603,6 +629,7 @@ class Simulation:
         out["ref_pos"] = self.ref_pos.copy()
         out["ref_quat"] = self.ref_quat.copy()
         out["travel"] = self.travel.copy()
+        out["body_skin"] = self.body_skin.copy()
         out["counts"] = self.counts.copy()
         out["active"] = self.active.copy()
         out["energy_acc"] = self.energy_acc.copy()
@@ -641,6 +668,9 @@ class Simulation:
         self.ref_pos[...] = ckpt["ref_pos"]
         self.ref_quat[...] = ckpt["ref_quat"]
         self.travel[...] = ckpt["travel"] if "travel" in ckpt else 0.0
+        # the skins the restored lists were built with (checkpoints written before per-body
+        # skins: the configured skin, which every list was built with then)
+        self.body_skin[...] = ckpt["body_skin"] if "body_skin" in ckpt else float(self.skin)
         self.counts[...] = ckpt["counts"]
         self.active[...] = ckpt["active"]
         acc = np.asarray(ckpt["energy_acc"], float)
