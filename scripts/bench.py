@@ -163,10 +163,10 @@ def _replay(sim, n_steps: int, timed: bool):
         if not timed:
             # how fast the bodies use up their half skin: the global trigger follows the
             # fastest, a per-body refresh would follow each one (step bound / (skin / 2))
-            ratio = sim.travel[:nfree, 1] / (0.5 * sim.body_skin[:nfree])
+            ratio = sim.travel[:nfree, 1] / sim.move_limit[:nfree]
             pace["fastest"] += float(np.max(ratio))
             pace["mean"] += float(np.mean(ratio))
-        if np.any((sim.moved[:nfree] > 0.5 * sim.body_skin[:nfree]) & (sim.active[:nfree] != 0)):
+        if np.any((sim.moved[:nfree] > sim.move_limit[:nfree]) & (sim.active[:nfree] != 0)):
             # rebuild where Simulation.advance would (untimed: the rebuilds are timed in
             # the windows), so that the groups listed are those of the real loop
             sim._hot_leave()

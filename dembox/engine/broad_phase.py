@@ -7,12 +7,13 @@ build.  A pair of free bodies is listed within (s_i + s_j) / 2 of touching, a bo
 a support within s_i, so every pair that can come within contact before the next
 rebuild is listed: no contact is ever found late.
 
-Free bodies are hashed into cubic cells of side 2 * (largest reach) + (largest skin) (reach = core
-circumradius + radius); each body looks only at the 27 cells around it.  Fixed bodies
-(supports) are not put in cells, however large: each free body is tested against each
-support by the distance from its centre to the support's core.  Fixed bodies are never
-paired with each other.  A scene with a single free body builds no cells.  The contact
-groups of the pairs found are groups.py's.
+Free bodies are hashed into cubic cells of side 2 * (largest reach) + (largest skin)
+(reach = core circumradius + radius); each body looks only at the 27 cells around it.
+Fixed bodies (supports) are not put in cells, however large: each free body is tested
+against each support by the distance from its centre to the support's core.  Fixed
+bodies are never paired with each other.  A scene with a single free body, or whose free
+bodies cannot touch each other ([[interactions]] collide = false), builds no cells.  The
+contact groups of the pairs found are groups.py's.
 """
 from collections import namedtuple
 
@@ -333,18 +334,23 @@ def body_pairs(geo, pos, wv, wn, skin, active, rot=None, parallel=True, boxes=No
     skin = body_skins(geo, skin)
     reach = np.ascontiguousarray(geo.core_radius + geo.radius)
     cell = 2.0 * float(np.max(reach[:nfree], initial=0.0)) + float(np.max(skin[:nfree], initial=0.0))
-    inside = active[:nfree] != 0
-    # bodies that left the domain may be far away: no cell (their cell numbers are not used)
-    cells = np.floor(np.where(inside[:, None], pos[:nfree], 0.0) / cell).astype(np.int64)
-    keys = ((((cells[:, 0] + CELL_OFFSET) & CELL_MASK) << (2 * CELL_BITS))
-            | (((cells[:, 1] + CELL_OFFSET) & CELL_MASK) << CELL_BITS)
-            | ((cells[:, 2] + CELL_OFFSET) & CELL_MASK))
-    if np.all(inside):
-        order = np.argsort(keys, kind="stable")
+    if nfree > 1 and touch.free_free:
+        inside = active[:nfree] != 0
+        # bodies that left the domain may be far away: no cell (their cell numbers are not used)
+        cells = np.floor(np.where(inside[:, None], pos[:nfree], 0.0) / cell).astype(np.int64)
+        keys = ((((cells[:, 0] + CELL_OFFSET) & CELL_MASK) << (2 * CELL_BITS))
+                | (((cells[:, 1] + CELL_OFFSET) & CELL_MASK) << CELL_BITS)
+                | ((cells[:, 2] + CELL_OFFSET) & CELL_MASK))
+        if np.all(inside):
+            order = np.argsort(keys, kind="stable")
+        else:
+            kept = np.flatnonzero(inside)
+            order = kept[np.argsort(keys[kept], kind="stable")]
+        sorted_keys = np.ascontiguousarray(keys[order])
     else:
-        kept = np.flatnonzero(inside)
-        order = kept[np.argsort(keys[kept], kind="stable")]
-    sorted_keys = np.ascontiguousarray(keys[order])
+        # no two free bodies can touch (one body, or collide = false between them all): no
+        # cells (the kernels do not look at them)
+        cells, order, sorted_keys = np.zeros((0, 3), np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64)
     counts = np.zeros(nfree, np.int64)
     empty = np.empty(0, np.int64)
     use_boxes = rot is not None

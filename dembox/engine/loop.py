@@ -665,13 +665,14 @@ _evaluate_chunk_without_edges = _make_evaluate_chunk(False)
 @njit(cache=True, _nrt=False, inline='always')
 def _step_status(geo, verlet, flags):
     """After a step: STATUS_NONFINITE / STATUS_LOST_CONTACT when a flag is set,
-    STATUS_REBUILD when the next drift would take some active body more than half its
-    skin (verlet.skin) from where it was at the last rebuild, else STATUS_OK."""
+    STATUS_REBUILD when the next drift would take some active body farther than its
+    limit (verlet.limit: half its skin, or its skin) from where it was at the last
+    rebuild, else STATUS_OK."""
     for b in range(geo.nfree):
         if flags[b] != 0:
             return STATUS_NONFINITE if flags[b] == FLAG_NONFINITE else STATUS_LOST_CONTACT
     for b in range(geo.nfree):
-        if verlet.moved[b] > 0.5 * verlet.skin[b] and verlet.active[b] != 0:
+        if verlet.moved[b] > verlet.limit[b] and verlet.active[b] != 0:
             return STATUS_REBUILD
     return STATUS_OK
 
@@ -745,8 +746,8 @@ def _make_advance(parallel, edges):
         """Run up to n_steps steps; scratch.counts[0] is the step counter.
 
         Returns (status, steps_done): STATUS_REBUILD after a step when the next drift
-        would take some active body more than half its skin from where it was at the last
-        rebuild (the caller rebuilds the lists and calls again); STATUS_NONFINITE when
+        would take some active body farther than its limit (verlet.limit) from where it
+        was at the last rebuild (the caller rebuilds the lists and calls again); STATUS_NONFINITE when
         a value is not finite; STATUS_LOST_CONTACT when a deep contact could not be
         followed (scratch.flags say which bodies).
 

@@ -22,10 +22,11 @@ ContactSet = namedtuple("ContactSet", ["contacts", "hot", "features", "pairs"])
 #: the next drift; travel (nf, 2) m: [:, 0] the body's odometer since the rebuild (a
 #: diagnostic), [:, 1] the displacement bound of the next (or the last) step; active (nb,)
 #: int64, 0 for a body out of the scene (a support removed, a free body that left the
-#: domain: it triggers no rebuild); skin (nb,) m, each body's skin at the rebuild (the
-#: lists hold every pair within (s_i + s_j) / 2, s_i against a support: a rebuild when
-#: some body would be more than half its skin from its place at the rebuild)
-VerletRef = namedtuple("VerletRef", ["ref_pos", "ref_quat", "moved", "travel", "active", "skin"])
+#: domain: it triggers no rebuild); limit (nb,) m, how far each body may be from its place
+#: at the rebuild before the next (the lists hold every pair within (s_i + s_j) / 2 of
+#: touching, s_i against a support, s_b the body's skin: half its skin, or its whole skin
+#: in a scene where no two free bodies can touch; Simulation.move_limit)
+VerletRef = namedtuple("VerletRef", ["ref_pos", "ref_quat", "moved", "travel", "active", "limit"])
 
 #: the parameters of a step, read by every kernel, changed by none: dt (s; 0 for the
 #: start-up evaluation), gravity (3,) m/s2, skip (leave out the contact groups proven

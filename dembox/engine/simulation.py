@@ -150,8 +150,10 @@ class Simulation:
         self.dt = model.time_step.dt
         #: the configured Verlet skin (m): every body's at least (next_skins)
         self.skin = model.skin
-        #: each body's skin at the last rebuild (m; records.VerletRef; supports: unused)
-        self.body_skin = np.full(nb, float(model.skin))
+        #: each body's skin at the last rebuild (m; supports: unused), and how far it may
+        #: move before the next (records.VerletRef.limit: _set_skins)
+        self.body_skin = np.zeros(nb)
+        self.move_limit = np.zeros(nb)
         self.initial_energy = None
         # the energy guard: the lowest mechanical energy seen by check_energy since the reference
         # `initial_energy` was taken (None until the first check; restarts with a new reference)
@@ -168,6 +170,7 @@ class Simulation:
         #: which bodies may touch at all (broad_phase.touch_tables of the law's collide table;
         #: the stages change the law's numbers, never which pairs collide)
         self.touch = broad_phase.touch_tables(model.geometry, model.law.collide)
+        self._set_skins(np.full(nb, float(model.skin)))
         #: the scene can have edge-edge groups (loop.scene_has_edge_pairs): the kernel variant
         #: with the edge narrow phase (a rebuild that finds one switches to it)
         self.edges = loop.scene_has_edge_pairs(model.geometry)
@@ -183,7 +186,7 @@ class Simulation:
     def verlet(self) -> VerletRef:
         """The Verlet-list reference and trigger arrays (records.VerletRef), the
         Simulation's own arrays (the kernels update them in place)."""
-        return VerletRef(self.ref_pos, self.ref_quat, self.moved, self.travel, self.active, self.body_skin)
+        return VerletRef(self.ref_pos, self.ref_quat, self.moved, self.travel, self.active, self.move_limit)
 
     def step_params(self, start_up: bool = False) -> StepParams:
         """The step's parameters (records.StepParams); start_up: the evaluation at t = 0
@@ -328,7 +331,7 @@ class Simulation:
         self.pairs = self._pairs_of(new)
         self.ref_pos[...] = st.pos
         self.ref_quat[...] = st.quat
-        self.body_skin[...] = skins
+        self._set_skins(skins)
         self.travel[:, 0] = 0.0              # the body odometers restart (a diagnostic)
         self.counts[1] += 1
         if lost and not removing_supports:
@@ -337,12 +340,21 @@ class Simulation:
                 f"{lost} contact(s) deeper than the sum of the radii lost their candidate features at a "
                 f"list rebuild (the deepest {ratio:.2f} x the sum of the radii)", np.unique(old.body_i[deep_old])))
 
+    def _set_skins(self, skins) -> None:
+        """The skins of new (or restored) lists, and how far each body may then move
+        before the next rebuild: half its skin, so that two free bodies together close
+        at most (s_i + s_j) / 2; its whole skin when no two free bodies of the scene can
+        touch (one body, or [[interactions]] collide = false between them all): then only
+        supports, which do not move, are listed, within s_i."""
+        self.body_skin[...] = skins
+        self.move_limit[...] = self.body_skin * (0.5 if self.touch.free_free else 1.0)
+
     def next_skins(self) -> np.ndarray:
         """The bodies' skins for a rebuild now (m, nbody): the configured skin, or for a
         body whose last step's displacement bound (travel[:, 1]) times SKIN_STEPS is more,
         that, up to its reach (core circumradius plus radius; the skin if larger).  The
         lists then hold every pair within (s_i + s_j) / 2 (s_i against a support) and last
-        until some body has moved half its skin: a fast body no longer rebuilds the lists
+        until some body has moved half its skin (_set_skins): a fast body no longer rebuilds the lists
         of the whole scene every few steps (a slow one keeps the configured skin)."""
         geo = self.model.geometry
         n = self.model.nfree
@@ -408,13 +420,13 @@ class Simulation:
                 self.rebuild()
                 loop.displacement_since_rebuild(m.geometry, self.state, self.verlet(), self.dt)
                 inside = self.active[: m.nfree] != 0
-                half = 0.5 * self.body_skin[: m.nfree]
-                if np.any(inside & (self.moved[: m.nfree] > half)):
-                    b = int(np.argmax(np.where(inside, self.moved[: m.nfree] - half, -np.inf)))
+                limit = self.move_limit[: m.nfree]
+                if np.any(inside & (self.moved[: m.nfree] > limit)):
+                    b = int(np.argmax(np.where(inside, self.moved[: m.nfree] - limit, -np.inf)))
                     raise EngineError(
                         f"body {b} moves {self.moved[b]:.3g} m in one step (t = {self.time:.6g} s), more "
-                        f"than half its Verlet skin ({self.body_skin[b]:.3g} m, as large as its size allows): "
-                        "contacts could be missed; lower dt or raise simulation.skin")
+                        f"than its Verlet lists allow ({limit[b]:.3g} m, from a skin of {self.body_skin[b]:.3g} m, "
+                        "as large as its size allows): contacts could be missed; lower dt or raise simulation.skin")
 
     # ------------------------------------------------------------------ the domain
     def left_domain_margin(self) -> float:
@@ -670,7 +682,7 @@ class Simulation:
         self.travel[...] = ckpt["travel"] if "travel" in ckpt else 0.0
         # the skins the restored lists were built with (checkpoints written before per-body
         # skins: the configured skin, which every list was built with then)
-        self.body_skin[...] = ckpt["body_skin"] if "body_skin" in ckpt else float(self.skin)
+        self._set_skins(ckpt["body_skin"] if "body_skin" in ckpt else float(self.skin))
         self.counts[...] = ckpt["counts"]
         self.active[...] = ckpt["active"]
         acc = np.asarray(ckpt["energy_acc"], float)
