@@ -42,9 +42,8 @@ The run-wide energy accumulators are the slots E_* of one float64 array: the
 energies of the groups that disappear at rebuilds, body-body and body-support apart
 (`energy_slot`).
 
-The scalar functions are also plain Python arithmetic: `Simulation.energies` applies
-`normal_elastic_energy.py_func` and `tangential_elastic_energy.py_func` to whole numpy
-arrays, the same expression, element by element, as the kernels.
+`Simulation.energies` sums the contacts' terms with `contact_energy_sums`, which calls
+the same `normal_elastic_energy` and `tangential_elastic_energy` as the kernels.
 """
 import math
 
@@ -356,6 +355,43 @@ def applied_tangential_force(fx, fy, fz, fn, applied, mu, slip_x, slip_y, slip_z
     ratio = max(applied, 0.0) / fn
     work = -(ratio - 1.0) * (fx * slip_x + fy * slip_y + fz * slip_z)
     return ratio * fx, ratio * fy, ratio * fz, work
+
+
+@njit(cache=True, _nrt=False)
+def contact_energy_sums(body_i, body_j, kind, material, overlap, ft, diss_normal, diss_friction, added_handover,
+                        body_material, kn, en2, kt, nfree):
+    """The contacts' energy terms of Simulation.energies (J), body-body and body-support
+    apart, in one pass: (elastic normal, elastic tangential, dissipated normal, dissipated
+    friction, added at take-overs) x (body-body, body-support), ten numbers, the stored
+    per-group dissipation and additions of every group, the elastic energies of the
+    touching ones (normal_elastic_energy, tangential_elastic_energy).  body_material: the
+    bodies' materials; material: a group's terrain triangle's (-1: j's own)."""
+    el_n_bb = el_n_bs = el_t_bb = el_t_bs = 0.0
+    d_n_bb = d_n_bs = d_f_bb = d_f_bs = 0.0
+    a_bb = a_bs = 0.0
+    for g in range(body_i.shape[0]):
+        support = body_j[g] >= nfree
+        en = 0.0
+        et = 0.0
+        if kind[g] != 0:
+            mi = body_material[body_i[g]]
+            mj = material[g] if material[g] >= 0 else body_material[body_j[g]]
+            en = normal_elastic_energy(overlap[g], kn[mi, mj], en2[mi, mj])
+            if kt[mi, mj] > 0.0:
+                et = tangential_elastic_energy(ft[g, 0], ft[g, 1], ft[g, 2], kt[mi, mj])
+        if support:
+            el_n_bs += en
+            el_t_bs += et
+            d_n_bs += diss_normal[g]
+            d_f_bs += diss_friction[g]
+            a_bs += added_handover[g]
+        else:
+            el_n_bb += en
+            el_t_bb += et
+            d_n_bb += diss_normal[g]
+            d_f_bb += diss_friction[g]
+            a_bb += added_handover[g]
+    return el_n_bb, el_n_bs, el_t_bb, el_t_bs, d_n_bb, d_n_bs, d_f_bb, d_f_bs, a_bb, a_bs
 
 
 # ---------------------------------------------------------------- a contact that opens

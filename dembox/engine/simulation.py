@@ -12,8 +12,7 @@ import numpy as np
 from ..model import CONTACT_FIELDS, STATE_FIELDS, Contacts, Features, Model, Pairs, State
 from . import broad_phase, groups, history, loop
 from .contact_law import (E_ADDED_HANDOVER_BB, E_ADDED_HANDOVER_BS, E_DISS_FRICTION_BB, E_DISS_FRICTION_BS,
-                          E_DISS_NORMAL_BB, E_DISS_NORMAL_BS, N_ENERGY_ACC, normal_elastic_energy,
-                          tangential_elastic_energy)
+                          E_DISS_NORMAL_BB, E_DISS_NORMAL_BS, N_ENERGY_ACC, contact_energy_sums)
 from .detection import KIND_NAMES, SIDE_EDGE_EDGE
 from .records import ContactSet, StepParams, StepScratch, VerletRef
 
@@ -155,6 +154,9 @@ class Simulation:
         self.body_skin = np.zeros(nb)
         self.move_limit = np.zeros(nb)
         self.initial_energy = None
+        #: (key, terms) of the last energies() call (the step, rebuilds, contacts and law it
+        #: was for; None after a change that keeps them: a restore, the start-up forces)
+        self._energies = None
         # the energy guard: the lowest mechanical energy seen by check_energy since the reference
         # `initial_energy` was taken (None until the first check; restarts with a new reference)
         self.mechanical_min = None
@@ -257,6 +259,7 @@ class Simulation:
             self.hot_index = np.zeros(0, np.int64)
 
     def _initial_forces(self) -> None:
+        self._energies = None
         self._hot_enter()
         try:
             # contacts start with no history, every group evaluated (dt 0, no skipping)
@@ -279,6 +282,7 @@ class Simulation:
     def set_law(self, law) -> None:
         """Contact parameters from now on (a stage's overrides); histories are kept."""
         self.law = law
+        self._energies = None
 
     # ------------------------------------------------------------------ running
     @property
@@ -522,7 +526,15 @@ class Simulation:
         return int(np.count_nonzero(self.contacts_.kind))
 
     def energies(self) -> dict:
-        """Energy terms (J) at the current step; definitions in docs/physics.md."""
+        """Energy terms (J) at the current step; definitions in docs/physics.md.  Computed
+        once per step (a snapshot and the energy guard ask at the same step): a copy of
+        the terms of the step."""
+        key = (self.step, self.rebuilds, id(self.contacts_), id(self.law), tuple(self.model.gravity.tolist()))
+        if self._energies is None or self._energies[0] != key:
+            self._energies = (key, self._energy_terms())
+        return dict(self._energies[1])
+
+    def _energy_terms(self) -> dict:
         m = self.model
         geo = m.geometry
         nfree = m.nfree
@@ -535,32 +547,21 @@ class Simulation:
                                                                st.angmom[:nfree])))
         e["potential"] = float(-np.sum(mass * (st.pos[:nfree] @ m.gravity)))
         c = self.contacts_
-        mi = geo.material[c.body_i]
-        mj = np.where(c.material >= 0, c.material, geo.material[c.body_j])
-        touching = c.kind != 0
-        kn = self.law.kn[mi, mj]
-        en2 = self.law.en2[mi, mj]
-        kt = self.law.kt[mi, mj]
-        # the law's own expressions (contact_law), element by element
-        en = np.where(touching, normal_elastic_energy.py_func(c.overlap, kn, en2), 0.0)
-        safe_kt = np.where(kt > 0, kt, 1.0)
-        et = np.where(touching & (kt > 0), tangential_elastic_energy.py_func(c.ft[:, 0], c.ft[:, 1], c.ft[:, 2],
-                                                                             safe_kt), 0.0)
-        support = c.body_j >= nfree
-        e["elastic_normal_body_body"] = float(np.sum(en[~support]))
-        e["elastic_normal_body_support"] = float(np.sum(en[support]))
-        e["elastic_tangential_body_body"] = float(np.sum(et[~support]))
-        e["elastic_tangential_body_support"] = float(np.sum(et[support]))
+        law = self.law
+        sums = contact_energy_sums(c.body_i, c.body_j, c.kind, c.material, c.overlap, c.ft, c.diss_normal,
+                                   c.diss_friction, c.added_handover, geo.material, law.kn, law.en2, law.kt,
+                                   nfree)
         acc = self.energy_acc
-        e["dissipated_normal_body_body"] = float(acc[E_DISS_NORMAL_BB] + np.sum(c.diss_normal[~support]))
-        e["dissipated_normal_body_support"] = float(acc[E_DISS_NORMAL_BS] + np.sum(c.diss_normal[support]))
-        e["dissipated_friction_body_body"] = float(acc[E_DISS_FRICTION_BB]
-                                                   + np.sum(c.diss_friction[~support]))
-        e["dissipated_friction_body_support"] = float(acc[E_DISS_FRICTION_BS]
-                                                      + np.sum(c.diss_friction[support]))
-        e["added_handover_body_body"] = float(acc[E_ADDED_HANDOVER_BB] + np.sum(c.added_handover[~support]))
-        e["added_handover_body_support"] = float(acc[E_ADDED_HANDOVER_BS]
-                                                 + np.sum(c.added_handover[support]))
+        e["elastic_normal_body_body"] = sums[0]
+        e["elastic_normal_body_support"] = sums[1]
+        e["elastic_tangential_body_body"] = sums[2]
+        e["elastic_tangential_body_support"] = sums[3]
+        e["dissipated_normal_body_body"] = float(acc[E_DISS_NORMAL_BB] + sums[4])
+        e["dissipated_normal_body_support"] = float(acc[E_DISS_NORMAL_BS] + sums[5])
+        e["dissipated_friction_body_body"] = float(acc[E_DISS_FRICTION_BB] + sums[6])
+        e["dissipated_friction_body_support"] = float(acc[E_DISS_FRICTION_BS] + sums[7])
+        e["added_handover_body_body"] = float(acc[E_ADDED_HANDOVER_BB] + sums[8])
+        e["added_handover_body_support"] = float(acc[E_ADDED_HANDOVER_BS] + sums[9])
         e["kinetic"] = e["kinetic_translational"] + e["kinetic_rotational"]
         e["elastic"] = sum(e[k] for k in e if k.startswith("elastic_"))
         e["dissipated"] = sum(e[k] for k in e if k.startswith("dissipated_"))
@@ -656,6 +657,7 @@ class Simulation:
         return out
 
     def restore(self, ckpt: dict) -> None:
+        self._energies = None
         st = self.state
         for name in STATE_FIELDS:
             getattr(st, name)[...] = ckpt[name]
