@@ -169,12 +169,33 @@ def test_bricks_colliding_at_30_m_s_conserve_momentum_and_do_not_pass_through():
     assert deepest > 1.2 * R_SUM
 
 
-def test_an_impact_too_violent_to_follow_stops_with_a_clear_error(tmp_path):
-    """At 60 m/s the corner goes deeper than the candidate lists reach (r_sum + skin
-    behind the plate's face): the run stops (exit status 3) saying so, instead of letting
-    the brick through."""
+def test_a_deep_impact_within_the_fast_bodys_lists_is_followed():
+    """At 60 m/s (kn = 1e5: the law itself wants an overlap of about 15 mm) the corner
+    goes 4.6 times r_sum behind the plate's face; the fast brick's skin (docs/physics.md,
+    "Per-body skins") lists the plate that deep, so the contact is followed: the brick
+    comes back up, with less energy than it came with (before per-body skins this run
+    stopped: the lists reached only r_sum + 2 mm)."""
     rng = np.random.default_rng(0)
     doc = brick_on_plate([0.0, 0.025, 0.0], [0.0, -60.0, 0.0], random_quat(rng))
+    doc["simulation"]["duration"] = 0.01
+    sim = simulation(doc)
+    ke0 = sim.energies()["kinetic"]
+    deepest = 0.0
+    for _ in range(int(0.01 / sim.dt) // 10):
+        sim.advance(10)
+        if sim.n_contacts:
+            deepest = max(deepest, float(sim.contacts()["overlap"].max()))
+    assert deepest > 3.0 * R_SUM
+    assert sim.n_contacts == 0 and sim.state.vel[0, 1] > 10.0
+    assert mechanical(sim) < ke0
+
+
+def test_an_impact_too_violent_to_follow_stops_with_a_clear_error(tmp_path):
+    """At 200 m/s the corner goes deeper than even the fast brick's candidate lists reach
+    (r_sum + its skin, at most its own size, behind the plate's face): the run stops (exit
+    status 3) saying so, instead of letting the brick through."""
+    rng = np.random.default_rng(0)
+    doc = brick_on_plate([0.0, 0.025, 0.0], [0.0, -200.0, 0.0], random_quat(rng))
     doc["simulation"]["duration"] = 0.01
     with pytest.raises(RunError) as err:
         run_scenario(scenario(doc), tmp_path / "violent.h5", quiet=True)
