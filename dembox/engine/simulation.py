@@ -154,9 +154,6 @@ class Simulation:
         self.body_skin = np.zeros(nb)
         self.move_limit = np.zeros(nb)
         self.initial_energy = None
-        #: (key, terms) of the last energies() call (the step, rebuilds, contacts and law it
-        #: was for; None after a change that keeps them: a restore, the start-up forces)
-        self._energies = None
         # the energy guard: the lowest mechanical energy seen by check_energy since the reference
         # `initial_energy` was taken (None until the first check; restarts with a new reference)
         self.mechanical_min = None
@@ -259,7 +256,6 @@ class Simulation:
             self.hot_index = np.zeros(0, np.int64)
 
     def _initial_forces(self) -> None:
-        self._energies = None
         self._hot_enter()
         try:
             # contacts start with no history, every group evaluated (dt 0, no skipping)
@@ -282,7 +278,6 @@ class Simulation:
     def set_law(self, law) -> None:
         """Contact parameters from now on (a stage's overrides); histories are kept."""
         self.law = law
-        self._energies = None
 
     # ------------------------------------------------------------------ running
     @property
@@ -526,15 +521,8 @@ class Simulation:
         return int(np.count_nonzero(self.contacts_.kind))
 
     def energies(self) -> dict:
-        """Energy terms (J) at the current step; definitions in docs/physics.md.  Computed
-        once per step (a snapshot and the energy guard ask at the same step): a copy of
-        the terms of the step."""
-        key = (self.step, self.rebuilds, id(self.contacts_), id(self.law), tuple(self.model.gravity.tolist()))
-        if self._energies is None or self._energies[0] != key:
-            self._energies = (key, self._energy_terms())
-        return dict(self._energies[1])
-
-    def _energy_terms(self) -> dict:
+        """Energy terms (J) at the current step; definitions in docs/physics.md (the
+        contacts' terms in one kernel: contact_law.contact_energy_sums)."""
         m = self.model
         geo = m.geometry
         nfree = m.nfree
@@ -657,7 +645,6 @@ class Simulation:
         return out
 
     def restore(self, ckpt: dict) -> None:
-        self._energies = None
         st = self.state
         for name in STATE_FIELDS:
             getattr(st, name)[...] = ckpt[name]
