@@ -122,3 +122,19 @@ def test_the_run_file_stores_which_pairs_collide(tmp_path):
     names = build_model(parse_scenario(tomli_w.dumps(d), source="<collide>")).material_names
     b, s = names.index("brick"), names.index("forex")
     assert collide[b, b] == 0 and collide[b, s] == 1 and collide[s, b] == 1
+
+
+def test_dembox_check_says_which_pairs_do_not_collide(tmp_path):
+    from click.testing import CliRunner
+
+    from dembox.cli import main
+    path = tmp_path / "ensemble.toml"
+    path.write_text(tomli_w.dumps(_doc(BODIES, {"pair": ["brick", "brick"], "collide": False})))
+    r = CliRunner().invoke(main, ["check", str(path)])
+    assert r.exit_code == 0, r.output
+    assert "brick / brick: do not collide (collide = false)" in r.output
+    assert "brick / forex: kn = 100000 N/m" in r.output
+    bad = _doc(BODIES, {"pair": ["brick", "brick"], "collide": False, "mu": 0.3})
+    path.write_text(tomli_w.dumps(bad))
+    r = CliRunner().invoke(main, ["check", str(path)])
+    assert r.exit_code == 2 and "interactions[1].mu" in r.output
