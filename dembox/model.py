@@ -371,7 +371,7 @@ def build_law(interactions, mat_index: dict, handover: str = "unloading") -> Law
             en2[x, y] = it.en2
             kt[x, y] = it.kt_kn * it.kn
             mu[x, y] = it.mu
-            collide[x, y] = 1 if getattr(it, "collide", True) else 0
+            collide[x, y] = 1 if it.collide else 0
     return Law(kn=kn, en2=en2, kt=kt, mu=mu, collide=collide, handover_loading=handover == "loading")
 
 

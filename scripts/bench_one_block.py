@@ -40,7 +40,7 @@ BRICK = [0.031, 0.015, 0.008]
 
 def case_document(case: str) -> dict:
     """The scenario document of a case (a plain dict, tomli_w writes it)."""
-    slope = case.startswith("slope") or case.startswith("run")
+    slope = case.startswith(("slope", "run"))
     doc = {
         "format": 1, "title": f"one block: {case}",
         "simulation": {"dt": DT, "duration": STEPS * DT, "gravity": [0.0, -9.81, 0.0], "seed": 1},
@@ -85,9 +85,8 @@ def measure(case: str) -> dict:
             sc = parse_scenario(tomli_w.dumps(doc), source=f"<{case}>")
             run_scenario(sc, Path(tmp) / "warm.h5", quiet=True, stop_after_steps=200)   # compile, caches
             t0 = time.perf_counter()
-            res = run_scenario(sc, Path(tmp) / "one_block.h5", quiet=True)
+            run_scenario(sc, Path(tmp) / "one_block.h5", quiet=True)
             wall = time.perf_counter() - t0
-        del res
         return {"us_per_step": 1e6 * wall / STEPS, "rebuilds_per_1000": float("nan")}
     from dembox.engine.simulation import Simulation
     from dembox.model import build_model

@@ -15,9 +15,9 @@ import tomli_w
 
 from dembox.engine.simulation import Simulation
 from dembox.model import build_model
-from dembox.scenario import ScenarioError, parse_scenario
+from dembox.scenario import parse_scenario
 
-from test_scenario import EXAMPLE
+from test_scenario import EXAMPLE, refuse
 
 BRICK_BRICK = {"pair": ["brick", "brick"], "kn": 1.0e5, "en2": 0.53, "kt_kn": 0.42, "mu": 0.46}
 #: three bricks above the same spot of the floor, tilted and spinning differently
@@ -74,18 +74,12 @@ def test_the_same_blocks_with_a_law_land_on_each_other():
 
 def test_no_law_keys_with_collide_false():
     d = _doc(BODIES[:2], {"pair": ["brick", "brick"], "collide": False, "kn": 1.0e5})
-    with pytest.raises(ScenarioError) as info:
-        parse_scenario(tomli_w.dumps(d), source="<collide>")
-    assert info.value.key == "interactions[1].kn"
-    assert "does not collide" in str(info.value)
+    refuse(d, "interactions[1].kn", "does not collide", "kn")
 
 
 def test_collide_must_be_a_boolean():
-    d = _doc(BODIES[:2], {"pair": ["brick", "brick"], "collide": "no"})
-    with pytest.raises(ScenarioError) as info:
-        parse_scenario(tomli_w.dumps(d), source="<collide>")
-    assert info.value.key == "interactions[1].collide"
-    assert "true or false" in str(info.value)
+    refuse(_doc(BODIES[:2], {"pair": ["brick", "brick"], "collide": "no"}), "interactions[1].collide",
+           "true or false")
 
 
 def test_a_stage_cannot_override_a_pair_that_does_not_collide():
@@ -93,17 +87,12 @@ def test_a_stage_cannot_override_a_pair_that_does_not_collide():
     del d["simulation"]["duration"]          # (the stages give it)
     d["stages"] = [{"name": "one", "duration": 0.1,
                     "interactions": [{"pair": ["brick", "brick"], "mu": 0.1}]}]
-    with pytest.raises(ScenarioError) as info:
-        parse_scenario(tomli_w.dumps(d), source="<collide>")
-    assert info.value.key == "stages[0].interactions[0].pair"
-    assert "collides" in str(info.value)
+    refuse(d, "stages[0].interactions[0].pair", "collides")
 
 
 def test_collide_true_is_the_default_and_the_law_is_required():
-    d = _doc(BODIES[:2], {"pair": ["brick", "brick"], "collide": True})
-    with pytest.raises(ScenarioError) as info:
-        parse_scenario(tomli_w.dumps(d), source="<collide>")
-    assert info.value.key.startswith("interactions[1]")
+    refuse(_doc(BODIES[:2], {"pair": ["brick", "brick"], "collide": True}), "interactions[1].kn",
+           "a positive stiffness", "missing")
     sc = parse_scenario(tomli_w.dumps(_doc(BODIES[:2], copy.deepcopy(BRICK_BRICK))), source="<collide>")
     assert all(it.collide for it in sc.interactions)
 

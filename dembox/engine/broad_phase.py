@@ -271,7 +271,8 @@ def _pairs_all(geo, poses, boxes, grid, touch, skin, active, out, parallel, surf
 def touch_tables(geo, collide=None) -> Touch:
     """Which bodies may touch (Touch) from the law's collide table (nmat, nmat; None: every
     pair of materials).  A support touches a material when its own material or one of its
-    terrain triangles' does (the triangles that do not are left out in the narrow phase)."""
+    terrain triangles' does (the scenario refuses a terrain whose materials a block would
+    touch only in part: schema._check_terrain_collide)."""
     mats = np.asarray(geo.material, np.int64)
     nfree = int(geo.nfree)
     nbody = mats.shape[0]

@@ -3,8 +3,8 @@
 For each body pair of the broad phase (broad_phase.py): every vertex of either body
 that comes within r_i + r_j + skin of the other core makes a group listing the features
 of the other body within that distance (skin: the pair's, (s_i + s_j) / 2 for two free
-bodies, s_i against a support, from the per-body skins of the broad phase); every pair of edges within that distance makes
-an edge-edge group.  Groups are sorted by (i, j, sub-key), the sub-key being the
+bodies, s_i against a support, from the per-body skins of the broad phase); every pair
+of edges within that distance makes an edge-edge group.  Groups are sorted by (i, j, sub-key), the sub-key being the
 contact identity of detection.py; their force history is carried over from the
 previous list by history.py.  pair_blocks derives the groups' pair blocks (model.Pairs).
 """

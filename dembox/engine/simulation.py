@@ -353,8 +353,9 @@ class Simulation:
         body whose last step's displacement bound (travel[:, 1]) times SKIN_STEPS is more,
         that, up to its reach (core circumradius plus radius; the skin if larger).  The
         lists then hold every pair within (s_i + s_j) / 2 (s_i against a support) and last
-        until some body has moved half its skin (_set_skins): a fast body no longer rebuilds the lists
-        of the whole scene every few steps (a slow one keeps the configured skin)."""
+        until some body has moved its limit (_set_skins): a fast body no longer rebuilds
+        the lists of the whole scene every few steps (a slow one keeps the configured
+        skin)."""
         geo = self.model.geometry
         n = self.model.nfree
         out = np.full(self.model.nbody, float(self.skin))
@@ -424,8 +425,9 @@ class Simulation:
                     b = int(np.argmax(np.where(inside, self.moved[: m.nfree] - limit, -np.inf)))
                     raise EngineError(
                         f"body {b} moves {self.moved[b]:.3g} m in one step (t = {self.time:.6g} s), more "
-                        f"than its Verlet lists allow ({limit[b]:.3g} m, from a skin of {self.body_skin[b]:.3g} m, "
-                        "as large as its size allows): contacts could be missed; lower dt or raise simulation.skin")
+                        f"than its Verlet skin allows ({limit[b]:.3g} m of a skin of {self.body_skin[b]:.3g} m, "
+                        "which grows with its speed up to its size): contacts could be missed; lower dt or raise "
+                        "simulation.skin")
 
     # ------------------------------------------------------------------ the domain
     def left_domain_margin(self) -> float:

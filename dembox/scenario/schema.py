@@ -475,7 +475,7 @@ def _check_terrain_collide(ctx: _Ctx, interactions, bodies, supports, fills) -> 
     for sup in supports:
         if not getattr(sup, "is_terrain", False):
             continue
-        mats = sup.all_materials() if hasattr(sup, "all_materials") else (sup.material,)
+        mats = sup.all_materials()
         for m in free:
             entries = [index[_pair_key(m, sm)] for sm in mats if _pair_key(m, sm) in index]
             flags = {it.collide for _, it in entries}
